@@ -1,0 +1,650 @@
+"""Every setting of navrl: frozen dataclasses, one field per setting, each with a docstring.
+
+A field's docstring (the string literal under it) is its one-line help text. Configs are
+built from plain dicts (stored as JSON, read from TOML), overridden by ``key=value``
+strings with dotted keys (``lidar.n_beams=24``), and validated on construction: a bad
+value raises :class:`~navrl.errors.ConfigError` naming the field.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import difflib
+import functools
+import inspect
+import itertools
+import math
+import textwrap
+import tomllib
+import types
+import typing
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+from navrl.errors import ConfigError, require
+
+C = TypeVar("C")
+
+# ---------------------------------------------------------------------------------------
+# Machinery: docstrings, dict round trip, overrides
+# ---------------------------------------------------------------------------------------
+
+
+@functools.cache
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring written under each field of dataclass ``cls``."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs: dict[str, str] = {}
+    for node, nxt in itertools.pairwise(body):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(nxt, ast.Expr)
+            and isinstance(nxt.value, ast.Constant)
+            and isinstance(nxt.value.value, str)
+        ):
+            docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """A config as plain JSON/TOML-friendly data (tuples become lists)."""
+
+    def plain(value: Any) -> Any:
+        if dataclasses.is_dataclass(value):
+            return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        if isinstance(value, tuple | list):
+            return [plain(v) for v in value]
+        return value
+
+    return plain(cfg)
+
+
+def _type_name(tp: Any) -> str:
+    if isinstance(tp, type):
+        return tp.__name__
+    return str(tp).replace("typing.", "")
+
+
+def _unknown_key(key: str, known: Iterable[str], where: str) -> ConfigError:
+    close = difflib.get_close_matches(key, list(known), n=1)
+    hint = f"; did you mean '{where}{close[0]}'?" if close else ""
+    return ConfigError(f"unknown setting '{where}{key}'{hint}")
+
+
+def _coerce(value: Any, tp: Any, path: str) -> Any:
+    """Check ``value`` against the annotation ``tp``; convert lists to tuples, ints to floats."""
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if isinstance(value, tp):
+            return value
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{path}: expected a table of settings, got {value!r}")
+        return from_dict(tp, value, prefix=f"{path}.")
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(value, arg, path)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(
+            errors[0] if len(errors) == 1 else f"{path}: expected {_type_name(tp)}, got {value!r}"
+        )
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{path}: expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{path}: expected a list of {len(args)} values, got {value!r}")
+        return tuple(_coerce(v, a, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
+    if origin is typing.Literal:
+        choices = typing.get_args(tp)
+        if value not in choices:
+            raise ConfigError(f"{path}: must be one of {', '.join(map(repr, choices))}, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path}: expected true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{path}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{path}: expected a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path}: expected a string, got {value!r}")
+        return value
+    raise TypeError(f"{path}: unsupported annotation {tp!r}")  # a bug in navrl, not user input
+
+
+def from_dict(cls: type[C], data: Mapping[str, Any], *, prefix: str = "") -> C:
+    """Build dataclass ``cls`` from plain data; missing keys keep their defaults."""
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    kwargs = {}
+    for key, value in data.items():
+        if key not in names:
+            raise _unknown_key(key, names, prefix)
+        kwargs[key] = _coerce(value, hints[key], f"{prefix}{key}")
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        if prefix and not str(exc).startswith(prefix):
+            raise ConfigError(f"{prefix}{exc}") from None
+        raise
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value: a TOML literal (``24``, ``0.5``, ``true``, ``[1, 2]``) or a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(cfg: C, overrides: Mapping[str, Any] | Iterable[str]) -> C:
+    """A copy of ``cfg`` with dotted-key overrides applied and validated.
+
+    ``overrides`` is a mapping ``{"lidar.n_beams": 24}`` or ``key=value`` strings.
+    """
+    if not isinstance(overrides, Mapping):
+        pairs = {}
+        for item in overrides:
+            key, sep, text = item.partition("=")
+            if not sep or not key.strip():
+                raise ConfigError(f"override '{item}' is not of the form key=value")
+            pairs[key.strip()] = parse_value(text.strip())
+        overrides = pairs
+    data = to_dict(cfg)
+    for dotted, value in overrides.items():
+        node, parts = data, dotted.split(".")
+        for depth, part in enumerate(parts):
+            where = ".".join(parts[:depth]) + ("." if depth else "")
+            if not isinstance(node, dict) or part not in node:
+                raise _unknown_key(part, node if isinstance(node, dict) else (), where)
+            if depth == len(parts) - 1:
+                node[part] = value
+            else:
+                node = node[part]
+    return from_dict(type(cfg), data)
+
+
+# ---------------------------------------------------------------------------------------
+# The simulator
+# ---------------------------------------------------------------------------------------
+
+#: The default discrete action table, as (v / v_max, ω / ω_max): five turn rates at full
+#: speed, then turning on the spot to the right and to the left.
+DEFAULT_DISCRETE_ACTIONS: tuple[tuple[float, float], ...] = (
+    (1.0, -1.0),
+    (1.0, -0.5),
+    (1.0, 0.0),
+    (1.0, 0.5),
+    (1.0, 1.0),
+    (0.0, -1.0),
+    (0.0, 1.0),
+)
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """A kinematic differential-drive robot with a round footprint."""
+
+    radius_m: float = 0.15
+    """Footprint radius (m); collision is contact of this disc with any wall or obstacle."""
+    v_min_mps: float = 0.0
+    """Lowest forward speed (m/s); negative allows reversing."""
+    v_max_mps: float = 0.5
+    """Highest forward speed (m/s)."""
+    omega_max_radps: float = 2.0
+    """Highest turn rate (rad/s), both directions."""
+    control_period_s: float = 0.1
+    """Time one action is held (s): one env step."""
+
+    def __post_init__(self) -> None:
+        require(self.radius_m > 0, "radius_m", f"must be > 0, got {self.radius_m}")
+        require(self.v_max_mps > 0, "v_max_mps", f"must be > 0, got {self.v_max_mps}")
+        require(
+            self.v_min_mps < self.v_max_mps,
+            "v_min_mps",
+            f"must be below v_max_mps ({self.v_max_mps}), got {self.v_min_mps}",
+        )
+        require(self.omega_max_radps > 0, "omega_max_radps", f"must be > 0, got {self.omega_max_radps}")
+        require(self.control_period_s > 0, "control_period_s", f"must be > 0, got {self.control_period_s}")
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """A planar scanning range finder at the robot's centre."""
+
+    n_beams: int = 36
+    """Number of beams, evenly spaced over the field of view."""
+    fov_rad: float = 2 * math.pi
+    """Field of view (rad), centred on the heading; 2π is a full circle."""
+    max_range_m: float = 3.5
+    """Maximum range (m); a beam that hits nothing reads this."""
+    noise_std_m: float = 0.01
+    """Standard deviation of Gaussian range noise (m); 0 for exact ranges."""
+    dropout_prob: float = 0.0
+    """Probability that a beam returns nothing (reads max_range_m)."""
+
+    def __post_init__(self) -> None:
+        require(self.n_beams > 0, "n_beams", f"must be > 0, got {self.n_beams}")
+        require(0 < self.fov_rad <= 2 * math.pi + 1e-9, "fov_rad", f"must be in (0, 2π], got {self.fov_rad}")
+        require(self.max_range_m > 0, "max_range_m", f"must be > 0, got {self.max_range_m}")
+        require(self.noise_std_m >= 0, "noise_std_m", f"must be >= 0, got {self.noise_std_m}")
+        require(0 <= self.dropout_prob < 1, "dropout_prob", f"must be in [0, 1), got {self.dropout_prob}")
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """Where the robot starts, where it must go, and when an episode ends."""
+
+    goal_radius_m: float = 0.3
+    """The robot succeeds when its centre is this close to the goal (m)."""
+    min_goal_distance_m: float = 1.5
+    """Smallest straight-line start-to-goal distance when sampling an episode (m)."""
+    clearance_m: float = 0.1
+    """Free space required around the robot's footprint at the start and at the goal (m)."""
+    max_steps: int = 500
+    """Steps before the episode is truncated (a timeout, not a terminal state)."""
+    goal_distance_scale_m: float = 10.0
+    """The goal distance is divided by this in the observation (m)."""
+
+    def __post_init__(self) -> None:
+        require(self.goal_radius_m > 0, "goal_radius_m", f"must be > 0, got {self.goal_radius_m}")
+        require(
+            self.min_goal_distance_m >= 0,
+            "min_goal_distance_m",
+            f"must be >= 0, got {self.min_goal_distance_m}",
+        )
+        require(self.clearance_m >= 0, "clearance_m", f"must be >= 0, got {self.clearance_m}")
+        require(self.max_steps > 0, "max_steps", f"must be > 0, got {self.max_steps}")
+        require(
+            self.goal_distance_scale_m > 0,
+            "goal_distance_scale_m",
+            f"must be > 0, got {self.goal_distance_scale_m}",
+        )
+
+
+@dataclass(frozen=True)
+class ProgressReward:
+    """navrl's default reward: progress toward the goal, terminal terms, a near-obstacle penalty."""
+
+    progress_per_m: float = 10.0
+    """Reward per metre the goal distance shrinks in a step (negative when it grows)."""
+    goal: float = 20.0
+    """Added on success."""
+    collision: float = -20.0
+    """Added on collision."""
+    step: float = -0.01
+    """Added every step (a time cost)."""
+    obstacle_margin_m: float = 0.3
+    """Gap between footprint and nearest obstacle below which the penalty applies (m)."""
+    obstacle_penalty: float = 0.2
+    """Penalty per step at contact, falling linearly to 0 at obstacle_margin_m."""
+
+    def __post_init__(self) -> None:
+        require(self.obstacle_margin_m > 0, "obstacle_margin_m", f"must be > 0, got {self.obstacle_margin_m}")
+
+
+@dataclass(frozen=True)
+class DrlNavReward:
+    """The reward of the DRL-robot-navigation project: ±100 at the end, else v/2 - |ω|/2 - r3/2."""
+
+    goal: float = 100.0
+    """Reward on success (replaces the step terms)."""
+    collision: float = -100.0
+    """Reward on collision (replaces the step terms)."""
+    linear_gain: float = 0.5
+    """Gain on the forward speed (per m/s)."""
+    angular_gain: float = 0.5
+    """Gain on the absolute turn rate (per rad/s), subtracted."""
+    obstacle_gain: float = 0.5
+    """Gain on r3 = max(0, obstacle_range_m - min lidar range), subtracted."""
+    obstacle_range_m: float = 1.0
+    """Minimum lidar range (from the robot's centre) below which r3 grows (m)."""
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Which reward the task pays, and its terms."""
+
+    kind: str = "progress"
+    """Reward function: 'progress' (navrl default) or 'drlnav' (DRL-robot-navigation's)."""
+    progress: ProgressReward = field(default_factory=ProgressReward)
+    """Terms of the 'progress' reward."""
+    drlnav: DrlNavReward = field(default_factory=DrlNavReward)
+    """Terms of the 'drlnav' reward."""
+
+    def __post_init__(self) -> None:
+        require(
+            self.kind in ("progress", "drlnav"), "kind", f"must be 'progress' or 'drlnav', got {self.kind!r}"
+        )
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The simulated world, robot, sensor and task."""
+
+    world: str = "boxes"
+    """A built-in world name (see `navrl worlds list`) or the path of a world file (.toml/.json)."""
+    action: str = "discrete"
+    """Action space: 'discrete' (the discrete_actions table) or 'continuous' (Box [-1, 1]^2 → v, ω)."""
+    discrete_actions: tuple[tuple[float, float], ...] = DEFAULT_DISCRETE_ACTIONS
+    """Discrete actions as (v / v_max, ω / ω_max) pairs; v fractions in [v_min/v_max, 1], ω in [-1, 1]."""
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    """The robot."""
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    """The lidar."""
+    task: TaskConfig = field(default_factory=TaskConfig)
+    """Start, goal and episode limits."""
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    """The reward."""
+    ray_threads: int = 0
+    """Threads pybullet uses for one batch of lidar rays (0: all cores, 1: none)."""
+
+    def __post_init__(self) -> None:
+        require(
+            self.action in ("discrete", "continuous"),
+            "action",
+            f"must be 'discrete' or 'continuous', got {self.action!r}",
+        )
+        require(len(self.discrete_actions) >= 2, "discrete_actions", "needs at least 2 actions")
+        v_low = self.robot.v_min_mps / self.robot.v_max_mps
+        for i, (v, w) in enumerate(self.discrete_actions):
+            require(
+                v_low - 1e-9 <= v <= 1 + 1e-9,
+                f"discrete_actions[{i}]",
+                f"v fraction {v} is outside [{v_low:g}, 1]",
+            )
+            require(-1 <= w <= 1, f"discrete_actions[{i}]", f"ω fraction {w} is outside [-1, 1]")
+        require(self.ray_threads >= 0, "ray_threads", f"must be >= 0, got {self.ray_threads}")
+
+
+# ---------------------------------------------------------------------------------------
+# The learners
+# ---------------------------------------------------------------------------------------
+
+#: Named hidden-layer widths for the comparison users make: one wide layer against a deep stack.
+NETWORK_PRESETS: dict[str, tuple[int, ...]] = {
+    "shallow": (256,),
+    "deep": (256, 256, 256),
+}
+_DEFAULT_HIDDEN_SIZES: tuple[int, ...] = (256, 256)
+_ACTIVATIONS = ("relu", "tanh", "elu", "leaky_relu")
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """A multilayer perceptron: explicit hidden widths or a named preset."""
+
+    hidden_sizes: tuple[int, ...] = _DEFAULT_HIDDEN_SIZES
+    """Widths of the hidden layers, input side first (used when preset is 'none')."""
+    preset: str = "none"
+    """A named architecture instead of hidden_sizes: 'shallow' (256), 'deep' (256, 256, 256) or 'none'."""
+    activation: str = "relu"
+    """Nonlinearity after each hidden layer: 'relu', 'tanh', 'elu' or 'leaky_relu'."""
+
+    def __post_init__(self) -> None:
+        presets = ", ".join(repr(p) for p in (*NETWORK_PRESETS, "none"))
+        require(
+            self.preset in NETWORK_PRESETS or self.preset == "none",
+            "preset",
+            f"must be one of {presets}, got {self.preset!r}",
+        )
+        require(
+            self.preset == "none" or self.hidden_sizes == _DEFAULT_HIDDEN_SIZES,
+            "hidden_sizes",
+            f"set either hidden_sizes or preset, not both (preset is {self.preset!r}; set preset='none')",
+        )
+        require(len(self.hidden_sizes) >= 1, "hidden_sizes", "needs at least one hidden layer")
+        require(
+            all(w > 0 for w in self.hidden_sizes),
+            "hidden_sizes",
+            f"widths must be > 0, got {self.hidden_sizes}",
+        )
+        require(
+            self.activation in _ACTIVATIONS,
+            "activation",
+            f"must be one of {', '.join(map(repr, _ACTIVATIONS))}, got {self.activation!r}",
+        )
+
+    @property
+    def sizes(self) -> tuple[int, ...]:
+        """The hidden widths in force: the preset's, or hidden_sizes."""
+        return NETWORK_PRESETS.get(self.preset, self.hidden_sizes)
+
+
+@dataclass(frozen=True)
+class ScheduleConfig:
+    """A value that decays with env steps: ε of ε-greedy, or σ of exploration noise."""
+
+    kind: str = "linear"
+    """Shape: 'linear' (start → end in decay_steps), 'exponential' (time constant decay_steps), 'constant'."""
+    start: float = 1.0
+    """Value at env step 0."""
+    end: float = 0.05
+    """Final value (linear) or asymptote (exponential)."""
+    decay_steps: int = 100_000
+    """Env steps to reach end (linear) or for the gap to end to shrink by e (exponential)."""
+
+    def __post_init__(self) -> None:
+        kinds = ("linear", "exponential", "constant")
+        names = ", ".join(map(repr, kinds))
+        require(self.kind in kinds, "kind", f"must be one of {names}, got {self.kind!r}")
+        require(self.start >= 0, "start", f"must be >= 0, got {self.start}")
+        require(self.end >= 0, "end", f"must be >= 0, got {self.end}")
+        require(self.decay_steps > 0, "decay_steps", f"must be > 0, got {self.decay_steps}")
+
+    def value(self, step: int) -> float:
+        """The scheduled value after ``step`` env steps."""
+        if self.kind == "constant":
+            return self.start
+        if self.kind == "linear":
+            return self.start + (self.end - self.start) * min(1.0, step / self.decay_steps)
+        return self.end + (self.start - self.end) * math.exp(-step / self.decay_steps)
+
+
+@dataclass(frozen=True)
+class PrioritizedReplayConfig:
+    """Proportional prioritized replay (Schaul et al. 2016): P(i) ∝ (|δ_i| + ε)^α, IS weights ^β."""
+
+    enabled: bool = False
+    """Sample transitions in proportion to their TD error instead of uniformly."""
+    alpha: float = 0.6
+    """Priority exponent α in [0, 1]; 0 is uniform sampling."""
+    beta_start: float = 0.4
+    """Importance-sampling exponent β at env step 0, in [0, 1]."""
+    beta_end: float = 1.0
+    """β after beta_steps env steps (1 corrects the sampling bias fully), in [0, 1]."""
+    beta_steps: int = 100_000
+    """Env steps over which β anneals linearly from beta_start to beta_end."""
+    epsilon: float = 1e-6
+    """Added to |δ| so that no transition has zero priority."""
+
+    def __post_init__(self) -> None:
+        require(0 <= self.alpha <= 1, "alpha", f"must be in [0, 1], got {self.alpha}")
+        require(0 <= self.beta_start <= 1, "beta_start", f"must be in [0, 1], got {self.beta_start}")
+        require(0 <= self.beta_end <= 1, "beta_end", f"must be in [0, 1], got {self.beta_end}")
+        require(self.beta_steps > 0, "beta_steps", f"must be > 0, got {self.beta_steps}")
+        require(self.epsilon > 0, "epsilon", f"must be > 0, got {self.epsilon}")
+
+    def beta(self, step: int) -> float:
+        """The IS exponent β after ``step`` env steps."""
+        return self.beta_start + (self.beta_end - self.beta_start) * min(1.0, step / self.beta_steps)
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Experience replay: capacity, n-step returns and prioritization."""
+
+    enabled: bool = True
+    """Learn from a replay buffer; false learns from each new transition once (the textbook ablation)."""
+    capacity: int = 1_000_000
+    """Transitions kept; the oldest are overwritten."""
+    n_step: int = 1
+    """Rewards summed into one transition (n-step return); episode ends cut it short."""
+    prioritized: PrioritizedReplayConfig = field(default_factory=PrioritizedReplayConfig)
+    """Prioritized replay."""
+
+    def __post_init__(self) -> None:
+        require(self.capacity > 0, "capacity", f"must be > 0, got {self.capacity}")
+        require(self.n_step >= 1, "n_step", f"must be >= 1, got {self.n_step}")
+        require(
+            self.enabled or not self.prioritized.enabled,
+            "prioritized.enabled",
+            "prioritized replay needs replay (set enabled=true or prioritized.enabled=false)",
+        )
+
+
+@dataclass(frozen=True)
+class DQNConfig:
+    """DQN (Mnih et al. 2015) with switches for double, dueling, prioritized, n-step and target updates."""
+
+    gamma: float = 0.99
+    """Discount factor per env step, in [0, 1)."""
+    lr: float = 1e-4
+    """Adam learning rate."""
+    batch_size: int = 32
+    """Transitions per gradient step (ignored without replay: all new transitions form the batch)."""
+    learning_starts: int = 1000
+    """Env steps (all envs together) collected before the first gradient step."""
+    train_freq: int = 4
+    """Env steps (all envs together) between training rounds."""
+    gradient_steps: int = 1
+    """Gradient steps per training round."""
+    double: bool = True
+    """Double Q-learning: the online net picks the next action, the target net values it."""
+    dueling: bool = False
+    """Dueling head: Q = V + A - mean(A)."""
+    loss: str = "huber"
+    """TD loss: 'huber' (δ = 1, the smooth L1 of DQN) or 'mse'."""
+    max_grad_norm: float | None = 10.0
+    """Clip the global gradient norm to this; none to not clip."""
+    target_update: str = "hard"
+    """Target network: 'hard' (copy every target_update_interval), 'soft' (Polyak τ), 'none' (online net)."""
+    target_update_interval: int = 10_000
+    """Gradient steps between hard target copies ('hard')."""
+    tau: float = 0.005
+    """Polyak rate per gradient step ('soft'): target ← (1 - τ) target + τ online."""
+    epsilon: ScheduleConfig = field(default_factory=ScheduleConfig)
+    """ε of ε-greedy exploration, by env step."""
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    """The Q network."""
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    """Experience replay."""
+
+    def __post_init__(self) -> None:
+        require(0 <= self.gamma < 1, "gamma", f"must be in [0, 1), got {self.gamma}")
+        require(self.lr > 0, "lr", f"must be > 0, got {self.lr}")
+        require(self.batch_size > 0, "batch_size", f"must be > 0, got {self.batch_size}")
+        require(self.learning_starts >= 0, "learning_starts", f"must be >= 0, got {self.learning_starts}")
+        require(self.train_freq > 0, "train_freq", f"must be > 0, got {self.train_freq}")
+        require(self.gradient_steps > 0, "gradient_steps", f"must be > 0, got {self.gradient_steps}")
+        require(self.loss in ("huber", "mse"), "loss", f"must be 'huber' or 'mse', got {self.loss!r}")
+        require(
+            self.max_grad_norm is None or self.max_grad_norm > 0,
+            "max_grad_norm",
+            f"must be > 0 or none, got {self.max_grad_norm}",
+        )
+        require(
+            self.target_update in ("hard", "soft", "none"),
+            "target_update",
+            f"must be 'hard', 'soft' or 'none', got {self.target_update!r}",
+        )
+        require(
+            self.target_update_interval > 0,
+            "target_update_interval",
+            f"must be > 0, got {self.target_update_interval}",
+        )
+        require(0 < self.tau <= 1, "tau", f"must be in (0, 1], got {self.tau}")
+        require(
+            not (self.double and self.target_update == "none"),
+            "double",
+            "double Q-learning needs a target network (set double=false with target_update='none')",
+        )
+        require(self.epsilon.start <= 1, "epsilon.start", f"must be <= 1, got {self.epsilon.start}")
+        require(self.epsilon.end <= 1, "epsilon.end", f"must be <= 1, got {self.epsilon.end}")
+
+
+@dataclass(frozen=True)
+class TD3Config:
+    """TD3 (Fujimoto et al. 2018); DDPG is its ablation (twin=false, smoothing=false, policy_delay=1)."""
+
+    gamma: float = 0.99
+    """Discount factor per env step, in [0, 1)."""
+    actor_lr: float = 1e-3
+    """Adam learning rate of the actor."""
+    critic_lr: float = 1e-3
+    """Adam learning rate of the critics."""
+    batch_size: int = 100
+    """Transitions per gradient step."""
+    learning_starts: int = 10_000
+    """Env steps (all envs together) of uniform random actions before the first gradient step."""
+    train_freq: int = 1
+    """Env steps (all envs together) between training rounds."""
+    gradient_steps: int = 1
+    """Gradient steps (critic updates) per training round."""
+    tau: float = 0.005
+    """Polyak rate of the target actor and critics: target ← (1 - τ) target + τ online."""
+    twin: bool = True
+    """Twin critics with the clipped double-Q target min(Q1, Q2); false is DDPG's single critic."""
+    smoothing: bool = True
+    """Target policy smoothing: clipped Gaussian noise on the target action."""
+    policy_noise: float = 0.2
+    """Std of the target smoothing noise, in units of the [-1, 1] action."""
+    noise_clip: float = 0.5
+    """The target smoothing noise is clipped to ±this."""
+    policy_delay: int = 2
+    """Critic updates per actor and target update (1 for DDPG)."""
+    max_grad_norm: float | None = None
+    """Clip the global gradient norm of actor and critics to this; none to not clip."""
+    exploration_noise: ScheduleConfig = field(
+        default_factory=lambda: ScheduleConfig(kind="linear", start=1.0, end=0.1, decay_steps=500_000)
+    )
+    """Std of the Gaussian exploration noise on the [-1, 1] action, by env step."""
+    actor: NetworkConfig = field(default_factory=NetworkConfig)
+    """The actor network (its output passes through tanh)."""
+    critic: NetworkConfig = field(default_factory=NetworkConfig)
+    """Each critic network (input: observation and action)."""
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    """Experience replay."""
+
+    def __post_init__(self) -> None:
+        require(0 <= self.gamma < 1, "gamma", f"must be in [0, 1), got {self.gamma}")
+        require(self.actor_lr > 0, "actor_lr", f"must be > 0, got {self.actor_lr}")
+        require(self.critic_lr > 0, "critic_lr", f"must be > 0, got {self.critic_lr}")
+        require(self.batch_size > 0, "batch_size", f"must be > 0, got {self.batch_size}")
+        require(self.learning_starts >= 0, "learning_starts", f"must be >= 0, got {self.learning_starts}")
+        require(self.train_freq > 0, "train_freq", f"must be > 0, got {self.train_freq}")
+        require(self.gradient_steps > 0, "gradient_steps", f"must be > 0, got {self.gradient_steps}")
+        require(0 < self.tau <= 1, "tau", f"must be in (0, 1], got {self.tau}")
+        require(self.policy_noise >= 0, "policy_noise", f"must be >= 0, got {self.policy_noise}")
+        require(self.noise_clip >= 0, "noise_clip", f"must be >= 0, got {self.noise_clip}")
+        require(self.policy_delay >= 1, "policy_delay", f"must be >= 1, got {self.policy_delay}")
+        require(
+            self.max_grad_norm is None or self.max_grad_norm > 0,
+            "max_grad_norm",
+            f"must be > 0 or none, got {self.max_grad_norm}",
+        )
+        require(
+            self.replay.enabled,
+            "replay.enabled",
+            "TD3 learns off-policy from replay only (set replay.enabled=true)",
+        )

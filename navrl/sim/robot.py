@@ -1,0 +1,199 @@
+"""Differential-drive kinematics, the action spaces, and the lidar model — batched over robots.
+
+Shapes: ``N`` robots, ``B`` lidar beams. Poses are arrays ``x_N, y_N, yaw_N`` (m, rad; yaw
+CCW from +x). Nothing here calls pybullet: the lidar model turns poses into rays and hit
+fractions into ranges; :mod:`navrl.sim.bullet` traces them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from navrl.config import LidarConfig, RobotConfig, SimConfig
+
+
+def integrate_unicycle(
+    x_N: np.ndarray, y_N: np.ndarray, yaw_N: np.ndarray, v_N: np.ndarray, w_N: np.ndarray, dt_s: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact pose after holding (v, ω) for dt_s.
+
+    The robot follows an arc whose chord has length v·dt·sinc(ω·dt/2) and points along the
+    mean heading yaw + ω·dt/2; for ω = 0 this is the straight line of length v·dt.
+    """
+    half_turn = (0.5 * dt_s) * w_N
+    # sin(h) / h without dividing by zero: h ± 1e-300 is h for any h != 0, and gives 1 at h = 0.
+    h = half_turn + np.copysign(1e-300, half_turn)
+    chord = (v_N * dt_s) * (np.sin(h) / h)
+    mid = yaw_N + half_turn
+    return x_N + chord * np.cos(mid), y_N + chord * np.sin(mid), wrap_angle(mid + half_turn)
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Angles wrapped into [-π, π)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+class ActionMap:
+    """Maps policy actions to wheel commands (v m/s, ω rad/s), for either action mode.
+
+    * discrete: an index into ``config.discrete_actions`` (fractions of v_max and ω_max).
+    * continuous: a in [-1, 1]^2; v = v_min + (a0 + 1)/2 (v_max - v_min), ω = a1 ω_max.
+    """
+
+    def __init__(self, config: SimConfig) -> None:
+        robot = config.robot
+        self.mode = config.action
+        self.v_min, self.v_max, self.w_max = robot.v_min_mps, robot.v_max_mps, robot.omega_max_radps
+        table = np.asarray(config.discrete_actions, dtype=np.float64)
+        self.table_v = table[:, 0] * self.v_max
+        self.table_w = table[:, 1] * self.w_max
+        if self.mode == "discrete":
+            self.space: gym.Space = gym.spaces.Discrete(len(table))
+        else:
+            self.space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+    def commands(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(v_N, ω_N) for a batch of actions: (N,) ints or (N, 2) floats."""
+        if self.mode == "discrete":
+            idx = np.asarray(actions, dtype=np.int64).reshape(-1)
+            try:
+                if idx.size and idx.min() < 0:
+                    raise IndexError
+                return self.table_v[idx], self.table_w[idx]
+            except IndexError:
+                raise ValueError(
+                    f"discrete action out of range [0, {len(self.table_v)}): {actions}"
+                ) from None
+        a = np.asarray(actions, dtype=np.float64).reshape(-1, 2)
+        a = np.minimum(np.maximum(a, -1.0), 1.0)
+        v = self.v_min + (a[:, 0] + 1.0) * 0.5 * (self.v_max - self.v_min)
+        return v, a[:, 1] * self.w_max
+
+    def table(self) -> list[tuple[float, float]]:
+        """The discrete table in physical units, [(v m/s, ω rad/s), ...]."""
+        return [(float(v), float(w)) for v, w in zip(self.table_v, self.table_w, strict=True)]
+
+
+def beam_angles(lidar: LidarConfig) -> np.ndarray:
+    """(B,) beam angles in the robot frame (rad, CCW from the heading).
+
+    A full circle starts behind the robot at -π and leaves out +π (the same direction);
+    a narrower field of view spans [-fov/2, +fov/2] with both ends included.
+    """
+    if lidar.fov_rad >= 2 * math.pi - 1e-9:
+        return -math.pi + np.arange(lidar.n_beams) * (2 * math.pi / lidar.n_beams)
+    if lidar.n_beams == 1:
+        return np.zeros(1)
+    return np.linspace(-lidar.fov_rad / 2, lidar.fov_rad / 2, lidar.n_beams)
+
+
+class Lidar:
+    """Ray geometry for a batch of robots, and the sensor model applied to true ranges."""
+
+    def __init__(self, lidar: LidarConfig) -> None:
+        self.config = lidar
+        self.angles_B = beam_angles(lidar)
+        self.max_range_m = lidar.max_range_m
+
+    def rays(
+        self, x_N: np.ndarray, y_N: np.ndarray, yaw_N: np.ndarray, z: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Ray origins and ends, each (N·B, 3), robot-major (all of robot 0's beams first)."""
+        n, b = len(x_N), len(self.angles_B)
+        theta_NB = yaw_N[:, None] + self.angles_B
+        origins = np.empty((n, b, 3))
+        origins[..., 0] = x_N[:, None]
+        origins[..., 1] = y_N[:, None]
+        origins[..., 2] = z
+        ends = np.empty((n, b, 3))
+        np.multiply(np.cos(theta_NB), self.max_range_m, out=ends[..., 0])
+        np.multiply(np.sin(theta_NB), self.max_range_m, out=ends[..., 1])
+        ends += origins
+        return origins.reshape(-1, 3), ends.reshape(-1, 3)
+
+    def measure(self, true_B: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """What the sensor reports for one robot's true ranges: noise, dropouts, clipping."""
+        ranges = true_B
+        if self.config.noise_std_m > 0:
+            ranges = ranges + rng.normal(0.0, self.config.noise_std_m, size=ranges.shape)
+        if self.config.dropout_prob > 0:
+            ranges = np.where(rng.random(ranges.shape) < self.config.dropout_prob, self.max_range_m, ranges)
+        return np.minimum(np.maximum(ranges, 0.0), self.max_range_m)
+
+
+@dataclass(frozen=True)
+class ObsLayout:
+    """Where each quantity sits in the flat float32 observation vector, and its scaling.
+
+    ``obs[lidar]`` = range / max_range_m for each beam (angles in ``beam_angles_rad``);
+    ``obs[goal_distance]`` = distance to goal / goal_distance_scale_m;
+    ``obs[goal_cos]``, ``obs[goal_sin]`` = cos and sin of the goal bearing in the robot frame;
+    ``obs[last_v]`` = previous v / v_max; ``obs[last_omega]`` = previous ω / ω_max.
+    """
+
+    n_beams: int
+    beam_angles_rad: tuple[float, ...]
+    max_range_m: float
+    goal_distance_scale_m: float
+    v_max_mps: float
+    omega_max_radps: float
+
+    @property
+    def lidar(self) -> slice:
+        return slice(0, self.n_beams)
+
+    @property
+    def goal_distance(self) -> int:
+        return self.n_beams
+
+    @property
+    def goal_cos(self) -> int:
+        return self.n_beams + 1
+
+    @property
+    def goal_sin(self) -> int:
+        return self.n_beams + 2
+
+    @property
+    def last_v(self) -> int:
+        return self.n_beams + 3
+
+    @property
+    def last_omega(self) -> int:
+        return self.n_beams + 4
+
+    @property
+    def size(self) -> int:
+        return self.n_beams + 5
+
+    def to_dict(self) -> dict:
+        """The layout as plain data, for export sidecars and recordings."""
+        return {
+            "size": self.size,
+            "fields": {
+                "lidar": [self.lidar.start, self.lidar.stop],
+                "goal_distance": self.goal_distance,
+                "goal_cos": self.goal_cos,
+                "goal_sin": self.goal_sin,
+                "last_v": self.last_v,
+                "last_omega": self.last_omega,
+            },
+            "lidar_beam_angles_rad": list(self.beam_angles_rad),
+            "lidar_normalisation": f"range_m / {self.max_range_m}",
+            "goal_distance_normalisation": f"distance_m / {self.goal_distance_scale_m}",
+            "last_v_normalisation": f"v_mps / {self.v_max_mps}",
+            "last_omega_normalisation": f"omega_radps / {self.omega_max_radps}",
+        }
+
+    def space(self, robot: RobotConfig) -> gym.spaces.Box:
+        low = np.zeros(self.size, dtype=np.float32)
+        high = np.ones(self.size, dtype=np.float32)
+        high[self.goal_distance] = np.inf
+        low[self.goal_cos : self.goal_sin + 1] = -1.0
+        low[self.last_v] = min(0.0, robot.v_min_mps / robot.v_max_mps)
+        low[self.last_omega] = -1.0
+        return gym.spaces.Box(low, high, dtype=np.float32)

@@ -1,0 +1,52 @@
+"""Episodes under a uniformly random policy: a smoke test of a world and a speed reading."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from navrl.sim.env import NavEnv
+from navrl.sim.task import OUTCOMES
+
+
+def random_rollout(
+    *, world: str, action: str, episodes: int, seed: int, overrides: Sequence[str] = ()
+) -> dict[str, Any]:
+    """Run ``episodes`` episodes (episode k seeded with seed + k) with random actions."""
+    env = NavEnv(world=world, action=action, overrides=list(overrides))
+    rows, steps_total = [], 0
+    start = time.perf_counter()
+    try:
+        env.action_space.seed(seed)
+        for k in range(episodes):
+            env.reset(seed=seed + k)
+            ret, steps, done, info = 0.0, 0, False, {}
+            while not done:
+                _, r, terminated, truncated, info = env.step(env.action_space.sample())
+                ret += r
+                steps += 1
+                done = terminated or truncated
+            steps_total += steps
+            rows.append(
+                {
+                    "episode": k,
+                    "seed": seed + k,
+                    "outcome": info["outcome"],
+                    "steps": steps,
+                    "return": ret,
+                    "path_length_m": info["path_length_m"],
+                }
+            )
+    finally:
+        env.close()
+    elapsed = time.perf_counter() - start
+    outcomes = [r["outcome"] for r in rows]
+    return {
+        "world": world,
+        "episodes": rows,
+        "rates": {o: float(np.mean([x == o for x in outcomes])) for o in OUTCOMES},
+        "steps_per_s": steps_total / elapsed if elapsed > 0 else 0.0,
+    }

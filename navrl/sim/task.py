@@ -1,0 +1,144 @@
+"""The navigation task: where episodes start and end, what they pay, how they end.
+
+Start and goal are sampled on the clearance grid of the episode's layout
+(:func:`navrl.sim.worlds.clearance_grid`): both lie where the footprint plus
+``task.clearance_m`` is free, and in the same connected region of the space the
+footprint can sweep, so the goal is reachable. The grid test is conservative: a cell
+counts as free only if every point in it is.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from navrl.config import RewardConfig, SimConfig
+from navrl.errors import ConfigError, NavrlError
+from navrl.sim.worlds import GRID_RESOLUTION_M, World, grid_centers
+
+OUTCOMES = ("success", "collision", "timeout")
+"""How an episode ends; ``info["outcome"]`` is one of these, or None while it runs."""
+START_ATTEMPTS = 20
+"""Start cells tried per layout before the layout is redrawn."""
+LAYOUT_ATTEMPTS = 200
+"""Layouts drawn before giving up on a world that has no room for the task."""
+
+
+def check_task_fits(config: SimConfig, world: World) -> None:
+    """Raise ConfigError when the task's distances cannot fit in the world's arena."""
+    w, h = world.size_m
+    task, radius = config.task, config.robot.radius_m
+    if task.goal_radius_m >= min(w, h) / 2:
+        raise ConfigError(
+            f"task.goal_radius_m: {task.goal_radius_m} m is larger than world '{world.name}' "
+            f"({w:g} × {h:g} m) allows; use less than {min(w, h) / 2:g} m"
+        )
+    if 2 * (radius + task.clearance_m) >= min(w, h):
+        raise ConfigError(
+            f"robot.radius_m: a {radius} m robot with {task.clearance_m} m clearance does not fit "
+            f"in world '{world.name}' ({w:g} × {h:g} m)"
+        )
+    if task.min_goal_distance_m >= math.hypot(w, h) - 2 * radius:
+        raise ConfigError(
+            f"task.min_goal_distance_m: {task.min_goal_distance_m} m does not fit in world "
+            f"'{world.name}' ({w:g} × {h:g} m)"
+        )
+
+
+@dataclass(frozen=True)
+class FreeSpace:
+    """Where a robot may start or aim, on the clearance grid of one layout."""
+
+    spawn_cells: np.ndarray
+    """Flat indices of cells where the footprint plus clearance is free."""
+    region: np.ndarray
+    """(H·W,) connected-region label of each cell (0: not traversable)."""
+    xs: np.ndarray
+    ys: np.ndarray
+
+
+def free_space(
+    clearance_HW: np.ndarray, world: World, robot_radius_m: float, clearance_m: float
+) -> FreeSpace:
+    """Spawnable cells and traversable regions of a layout's clearance grid."""
+    xs, ys = grid_centers(world)
+    half_diag = GRID_RESOLUTION_M * math.sqrt(0.5)
+    traversable = clearance_HW > robot_radius_m + half_diag
+    region, _ = ndimage.label(traversable)
+    spawn = np.flatnonzero(clearance_HW.ravel() > robot_radius_m + clearance_m + half_diag)
+    return FreeSpace(spawn, region.ravel(), xs, ys)
+
+
+def sample_start_goal(
+    space: FreeSpace, min_distance_m: float, rng: np.random.Generator
+) -> tuple[float, float, float, float, float] | None:
+    """(x, y, yaw, goal_x, goal_y) in the arena frame, or None if this layout has no room."""
+    if space.spawn_cells.size == 0:
+        return None
+    nx = len(space.xs)
+    cell = GRID_RESOLUTION_M
+    cx = space.xs[space.spawn_cells % nx]
+    cy = space.ys[space.spawn_cells // nx]
+    # Jitter moves each point by at most half a cell diagonal: keep the margin on both ends.
+    need = min_distance_m + cell * math.sqrt(2)
+    for _ in range(START_ATTEMPTS):
+        k = int(rng.integers(space.spawn_cells.size))
+        same = space.region[space.spawn_cells] == space.region[space.spawn_cells[k]]
+        far = (cx - cx[k]) ** 2 + (cy - cy[k]) ** 2 >= need**2
+        goals = np.flatnonzero(same & far)
+        if goals.size == 0:
+            continue
+        g = int(goals[rng.integers(goals.size)])
+        jitter = rng.uniform(-cell / 2, cell / 2, size=4)
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        return (
+            float(cx[k] + jitter[0]),
+            float(cy[k] + jitter[1]),
+            yaw,
+            float(cx[g] + jitter[2]),
+            float(cy[g] + jitter[3]),
+        )
+    return None
+
+
+def no_room_error(world: World) -> NavrlError:
+    return NavrlError(
+        f"world '{world.name}': found no start and goal with enough room in {LAYOUT_ATTEMPTS} layouts; "
+        "lower task.min_goal_distance_m or task.clearance_m, or use fewer obstacles"
+    )
+
+
+def reward(
+    config: RewardConfig,
+    *,
+    d_prev_N: np.ndarray,
+    d_now_N: np.ndarray,
+    min_range_N: np.ndarray,
+    v_N: np.ndarray,
+    w_N: np.ndarray,
+    success_N: np.ndarray,
+    collision_N: np.ndarray,
+    robot_radius_m: float,
+) -> np.ndarray:
+    """The step reward for each robot.
+
+    ``progress``: progress_per_m · (d_prev - d_now) + step - obstacle_penalty ·
+    clip(1 - gap / obstacle_margin_m, 0, 1), where gap = min range - robot radius, plus goal
+    on success and collision on collision.
+
+    ``drlnav`` (DRL-robot-navigation): goal on success, collision on collision, else
+    linear_gain · v - angular_gain · |ω| - obstacle_gain · max(0, obstacle_range_m - min range).
+    """
+    if config.kind == "progress":
+        p = config.progress
+        gap = min_range_N - robot_radius_m
+        near = np.minimum(np.maximum(1.0 - gap / p.obstacle_margin_m, 0.0), 1.0)
+        r = p.progress_per_m * (d_prev_N - d_now_N) + p.step - p.obstacle_penalty * near
+        return r + success_N * p.goal + collision_N * p.collision
+    d = config.drlnav
+    r3 = np.maximum(0.0, d.obstacle_range_m - min_range_N)
+    shaped = d.linear_gain * v_N - d.angular_gain * np.abs(w_N) - d.obstacle_gain * r3
+    return np.where(success_N, d.goal, np.where(collision_N, d.collision, shaped))

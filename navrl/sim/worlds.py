@@ -1,0 +1,356 @@
+"""Arenas: walls, fixed obstacles and obstacles re-drawn every episode, and their free space.
+
+A world is plain geometry in the arena frame: the arena interior is the rectangle
+``[-width/2, width/2] × [-height/2, height/2]`` (m), enclosed by perimeter walls. Obstacles
+are boxes (a rectangle of ``size_m`` turned by ``yaw_rad``) or cylinders. Random obstacles
+have fixed sizes and get a new pose every episode, drawn from the episode's generator.
+
+Worlds come from the built-in registry (:data:`WORLDS`) or from a TOML/JSON file::
+
+    name = "lab"
+    description = "Two tables and a pillar"
+    size_m = [6.0, 4.0]
+    boxes = [{ center_m = [1.0, 0.5], size_m = [1.2, 0.6], yaw_rad = 0.3 }]
+    cylinders = [{ center_m = [-1.5, 0.0], radius_m = 0.2 }]
+
+    [random]                 # optional: obstacles re-drawn each episode
+    boxes_m = [[0.5, 0.5], [0.8, 0.3]]   # sizes of the random boxes
+    cylinders_m = [0.15]                 # radii of the random cylinders
+
+:func:`clearance_grid` rasterises a layout's distance to the nearest wall or obstacle, the
+basis for sampling start and goal poses in reachable free space.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from navrl.config import from_dict
+from navrl.errors import ConfigError, NavrlError, require
+
+WALL_THICKNESS_M = 0.1
+"""Thickness of the perimeter walls (m)."""
+GRID_RESOLUTION_M = 0.05
+"""Cell size of the clearance grid used to sample free space (m)."""
+
+
+@dataclass(frozen=True)
+class Box:
+    """A box obstacle: a rectangle in the plane, extruded vertically."""
+
+    center_m: tuple[float, float]
+    """Centre (x, y) in the arena frame (m)."""
+    size_m: tuple[float, float]
+    """Side lengths along its own x and y axes (m)."""
+    yaw_rad: float = 0.0
+    """Rotation about +z (rad, CCW)."""
+
+    def __post_init__(self) -> None:
+        require(min(self.size_m) > 0, "size_m", f"sides must be > 0, got {self.size_m}")
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """A round obstacle (a pillar), vertical."""
+
+    center_m: tuple[float, float]
+    """Centre (x, y) in the arena frame (m)."""
+    radius_m: float
+    """Radius (m)."""
+
+    def __post_init__(self) -> None:
+        require(self.radius_m > 0, "radius_m", f"must be > 0, got {self.radius_m}")
+
+
+@dataclass(frozen=True)
+class RandomObstacles:
+    """Obstacles of fixed sizes whose poses are drawn anew every episode."""
+
+    boxes_m: tuple[tuple[float, float], ...] = ()
+    """Side lengths (m) of each random box; each gets a uniform position and yaw."""
+    cylinders_m: tuple[float, ...] = ()
+    """Radius (m) of each random cylinder; each gets a uniform position."""
+    wall_gap_m: float = 0.0
+    """Smallest distance between a random obstacle's centre and the perimeter walls (m)."""
+
+    def __post_init__(self) -> None:
+        for i, size in enumerate(self.boxes_m):
+            require(min(size) > 0, f"boxes_m[{i}]", f"sides must be > 0, got {size}")
+        for i, radius in enumerate(self.cylinders_m):
+            require(radius > 0, f"cylinders_m[{i}]", f"must be > 0, got {radius}")
+        require(self.wall_gap_m >= 0, "wall_gap_m", f"must be >= 0, got {self.wall_gap_m}")
+
+
+@dataclass(frozen=True)
+class World:
+    """An arena: its size, fixed obstacles and random obstacles."""
+
+    name: str
+    """Name shown in listings."""
+    size_m: tuple[float, float]
+    """Interior width (x) and height (y) of the arena (m), centred on the origin."""
+    description: str = ""
+    """One line for `navrl worlds list`."""
+    difficulty: int = 1
+    """1 (open) to 5 (cluttered), for listings."""
+    boxes: tuple[Box, ...] = ()
+    """Fixed box obstacles and interior walls."""
+    cylinders: tuple[Cylinder, ...] = ()
+    """Fixed round obstacles."""
+    random: RandomObstacles = field(default_factory=RandomObstacles)
+    """Obstacles re-drawn every episode."""
+
+    def __post_init__(self) -> None:
+        require(min(self.size_m) > 0, "size_m", f"width and height must be > 0, got {self.size_m}")
+
+    @property
+    def walls(self) -> tuple[Box, ...]:
+        """The four perimeter walls, just outside the interior."""
+        w, h, t = self.size_m[0], self.size_m[1], WALL_THICKNESS_M
+        return (
+            Box(((w + t) / 2, 0.0), (t, h + 2 * t)),
+            Box((-(w + t) / 2, 0.0), (t, h + 2 * t)),
+            Box((0.0, (h + t) / 2), (w + 2 * t, t)),
+            Box((0.0, -(h + t) / 2), (w + 2 * t, t)),
+        )
+
+    @property
+    def n_random(self) -> int:
+        return len(self.random.boxes_m) + len(self.random.cylinders_m)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """The random obstacles' poses for one episode: arrays over the world's random slots."""
+
+    box_xy: np.ndarray
+    """(n_boxes, 2) centres (m)."""
+    box_yaw: np.ndarray
+    """(n_boxes,) yaws (rad)."""
+    cylinder_xy: np.ndarray
+    """(n_cylinders, 2) centres (m)."""
+
+
+EMPTY_LAYOUT = Layout(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)))
+"""A layout with no random obstacles."""
+
+
+def draw_layout(world: World, rng: np.random.Generator) -> Layout:
+    """Uniform poses for the world's random obstacles inside the arena."""
+    r = world.random
+    half = np.array(world.size_m) / 2 - r.wall_gap_m
+    nb, nc = len(r.boxes_m), len(r.cylinders_m)
+    box_xy = rng.uniform(-half, half, size=(nb, 2)) if nb else np.zeros((0, 2))
+    box_yaw = rng.uniform(-math.pi, math.pi, size=nb) if nb else np.zeros(0)
+    cylinder_xy = rng.uniform(-half, half, size=(nc, 2)) if nc else np.zeros((0, 2))
+    return Layout(box_xy, box_yaw, cylinder_xy)
+
+
+def layout_shapes(world: World, layout: Layout) -> tuple[list[Box], list[Cylinder]]:
+    """All boxes (walls, fixed, random) and cylinders of an episode."""
+    boxes = [*world.walls, *world.boxes]
+    boxes += [
+        Box((float(x), float(y)), size, float(yaw))
+        for (x, y), yaw, size in zip(layout.box_xy, layout.box_yaw, world.random.boxes_m, strict=False)
+    ]
+    cylinders = list(world.cylinders)
+    cylinders += [
+        Cylinder((float(x), float(y)), radius)
+        for (x, y), radius in zip(layout.cylinder_xy, world.random.cylinders_m, strict=False)
+    ]
+    return boxes, cylinders
+
+
+def grid_centers(world: World) -> tuple[np.ndarray, np.ndarray]:
+    """x (W,) and y (H,) coordinates of the clearance grid's cell centres (m)."""
+    w, h = world.size_m
+    nx = max(1, round(w / GRID_RESOLUTION_M))
+    ny = max(1, round(h / GRID_RESOLUTION_M))
+    xs = (np.arange(nx) + 0.5) * (w / nx) - w / 2
+    ys = (np.arange(ny) + 0.5) * (h / ny) - h / 2
+    return xs, ys
+
+
+def clearance_grid(
+    world: World,
+    boxes: list[Box],
+    cylinders: list[Cylinder],
+    *,
+    reach_m: float = math.inf,
+    base: np.ndarray | None = None,
+) -> np.ndarray:
+    """(H, W) distance from each cell centre to the nearest surface of the given shapes (m).
+
+    Negative inside a shape. Each shape's exact signed distance is computed only for cells
+    within ``reach_m`` of the shape's bounding circle, so values of ``reach_m`` and more are
+    lower bounds of the true clearance ("far enough"). ``base`` (H, W) is a clearance to take
+    the minimum with (for example that of the fixed shapes); it is not modified.
+    """
+    xs, ys = grid_centers(world)
+    dist = np.full((len(ys), len(xs)), np.inf) if base is None else base.copy()
+    cell_x, cell_y = xs[1] - xs[0] if len(xs) > 1 else 1.0, ys[1] - ys[0] if len(ys) > 1 else 1.0
+
+    def window(cx: float, cy: float, extent: float) -> tuple[slice, slice]:
+        if math.isinf(reach_m):
+            return slice(None), slice(None)
+        r = extent + reach_m
+        i0 = max(0, math.floor((cx - r - xs[0]) / cell_x))
+        i1 = min(len(xs), math.ceil((cx + r - xs[0]) / cell_x) + 1)
+        j0 = max(0, math.floor((cy - r - ys[0]) / cell_y))
+        j1 = min(len(ys), math.ceil((cy + r - ys[0]) / cell_y) + 1)
+        return slice(j0, max(j0, j1)), slice(i0, max(i0, i1))
+
+    for b in boxes:
+        rows, cols = window(*b.center_m, math.hypot(*b.size_m) / 2)
+        dx = xs[cols][None, :] - b.center_m[0]
+        dy = ys[rows][:, None] - b.center_m[1]
+        c, s = math.cos(b.yaw_rad), math.sin(b.yaw_rad)
+        qx = np.abs(c * dx + s * dy) - b.size_m[0] / 2
+        qy = np.abs(c * dy - s * dx) - b.size_m[1] / 2
+        d = np.hypot(np.maximum(qx, 0), np.maximum(qy, 0)) + np.minimum(np.maximum(qx, qy), 0)
+        np.minimum(dist[rows, cols], d, out=dist[rows, cols])
+    for cyl in cylinders:
+        rows, cols = window(*cyl.center_m, cyl.radius_m)
+        d = np.hypot(xs[cols][None, :] - cyl.center_m[0], ys[rows][:, None] - cyl.center_m[1]) - cyl.radius_m
+        np.minimum(dist[rows, cols], d, out=dist[rows, cols])
+    return dist
+
+
+# ---------------------------------------------------------------------------------------
+# The registry
+# ---------------------------------------------------------------------------------------
+
+
+def _grid(nx: int, ny: int, pitch: float, radius: float) -> tuple[Cylinder, ...]:
+    x0, y0 = -(nx - 1) * pitch / 2, -(ny - 1) * pitch / 2
+    return tuple(Cylinder((x0 + i * pitch, y0 + j * pitch), radius) for i in range(nx) for j in range(ny))
+
+
+def _builtin_worlds() -> dict[str, World]:
+    worlds = [
+        World(
+            name="empty",
+            size_m=(6.0, 6.0),
+            description="A walled 6 × 6 m room with nothing in it.",
+            difficulty=1,
+        ),
+        World(
+            name="pillars",
+            size_m=(6.0, 6.0),
+            description="A 6 × 6 m room with a 3 × 3 grid of round pillars, 1.5 m apart.",
+            difficulty=2,
+            cylinders=_grid(3, 3, 1.5, 0.2),
+        ),
+        World(
+            name="boxes",
+            size_m=(6.0, 6.0),
+            description="A 6 × 6 m room with 8 boxes placed at random every episode.",
+            difficulty=3,
+            random=RandomObstacles(
+                boxes_m=(
+                    (0.5, 0.5),
+                    (0.6, 0.4),
+                    (0.8, 0.3),
+                    (0.4, 0.4),
+                    (0.7, 0.5),
+                    (1.0, 0.3),
+                    (0.5, 0.5),
+                    (0.6, 0.6),
+                ),
+                wall_gap_m=0.3,
+            ),
+        ),
+        World(
+            name="maze",
+            size_m=(6.0, 6.0),
+            description="A 6 × 6 m maze of interior walls with 1.2 m passages.",
+            difficulty=4,
+            boxes=(
+                Box((-1.8, -0.9), (0.1, 4.2)),
+                Box((-0.6, 0.9), (0.1, 4.2)),
+                Box((0.6, -0.9), (0.1, 4.2)),
+                Box((1.8, 0.9), (0.1, 4.2)),
+            ),
+        ),
+        World(
+            name="corridor",
+            size_m=(10.0, 2.4),
+            description="A 10 m corridor, 2.4 m wide, with staggered partitions and 2 random crates.",
+            difficulty=4,
+            boxes=(
+                Box((-3.0, 0.55), (0.15, 1.3)),
+                Box((-1.0, -0.55), (0.15, 1.3)),
+                Box((1.0, 0.55), (0.15, 1.3)),
+                Box((3.0, -0.55), (0.15, 1.3)),
+            ),
+            random=RandomObstacles(boxes_m=((0.4, 0.4), (0.3, 0.5)), wall_gap_m=0.3),
+        ),
+        World(
+            name="warehouse",
+            size_m=(8.0, 8.0),
+            description="An 8 × 8 m warehouse: four rows of shelves, 1.3 m aisles, 3 random pallets.",
+            difficulty=5,
+            boxes=tuple(Box((x, y), (0.5, 2.6)) for x in (-2.7, -0.9, 0.9, 2.7) for y in (-2.0, 2.0)),
+            random=RandomObstacles(boxes_m=((0.5, 0.5), (0.6, 0.4), (0.4, 0.4)), wall_gap_m=0.4),
+        ),
+    ]
+    return {w.name: w for w in worlds}
+
+
+WORLDS: dict[str, World] = _builtin_worlds()
+"""The built-in worlds by name."""
+
+
+def world_from_dict(data: dict[str, Any], *, source: str = "world") -> World:
+    """A world from plain data (a parsed TOML/JSON file); errors name the bad field."""
+    try:
+        return from_dict(World, data)
+    except TypeError as exc:  # a missing required field
+        raise ConfigError(f"{source}: {exc}".replace("__init__() ", "")) from None
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def load_world_file(path: str | Path) -> World:
+    """Read a world from a .toml or .json file."""
+    p = Path(path)
+    if not p.is_file():
+        raise NavrlError(f"world file '{p}' does not exist")
+    try:
+        text = p.read_text()
+        data = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
+    except (OSError, ValueError) as exc:  # JSONDecodeError and TOMLDecodeError are ValueErrors
+        raise NavrlError(f"cannot read world file '{p}': {exc}") from None
+    data.setdefault("name", p.stem)
+    return world_from_dict(data, source=str(p))
+
+
+def get_world(name_or_path: str | World) -> World:
+    """A built-in world by name, or a world file by path (.toml/.json)."""
+    if isinstance(name_or_path, World):
+        return name_or_path
+    if name_or_path in WORLDS:
+        return WORLDS[name_or_path]
+    if name_or_path.endswith((".toml", ".json")):
+        return load_world_file(name_or_path)
+    known = ", ".join(WORLDS)
+    raise ConfigError(f"world: unknown world '{name_or_path}'; known worlds: {known} (or a .toml/.json file)")
+
+
+def describe_world(world: World) -> dict[str, Any]:
+    """A world's summary as plain data, for listings."""
+    return {
+        "name": world.name,
+        "size_m": list(world.size_m),
+        "difficulty": world.difficulty,
+        "fixed_obstacles": len(world.boxes) + len(world.cylinders),
+        "random_obstacles": world.n_random,
+        "description": world.description,
+    }
