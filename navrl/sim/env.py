@@ -90,7 +90,7 @@ class NavSim:
             v_max_mps=robot.v_max_mps,
             omega_max_radps=robot.omega_max_radps,
         )
-        self.observation_space = self.obs_layout.space(robot)
+        self.observation_space = self.obs_layout.space(robot, math.hypot(*self.world.size_m))
         # Sub-steps keep every move shorter than half the footprint radius: no tunnelling.
         fastest = max(abs(robot.v_min_mps), robot.v_max_mps) * robot.control_period_s
         self.substeps = max(1, math.ceil(fastest / (0.5 * robot.radius_m)))

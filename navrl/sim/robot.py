@@ -112,6 +112,7 @@ class Lidar:
         ends = np.empty((n, b, 3))
         np.multiply(np.cos(theta_NB), self.max_range_m, out=ends[..., 0])
         np.multiply(np.sin(theta_NB), self.max_range_m, out=ends[..., 1])
+        ends[..., 2] = 0.0
         ends += origins
         return origins.reshape(-1, 3), ends.reshape(-1, 3)
 
@@ -189,10 +190,11 @@ class ObsLayout:
             "last_omega_normalisation": f"omega_radps / {self.omega_max_radps}",
         }
 
-    def space(self, robot: RobotConfig) -> gym.spaces.Box:
+    def space(self, robot: RobotConfig, max_goal_distance_m: float) -> gym.spaces.Box:
+        """The observation Box; the goal distance is bounded by the arena's diagonal."""
         low = np.zeros(self.size, dtype=np.float32)
         high = np.ones(self.size, dtype=np.float32)
-        high[self.goal_distance] = np.inf
+        high[self.goal_distance] = max_goal_distance_m / self.goal_distance_scale_m
         low[self.goal_cos : self.goal_sin + 1] = -1.0
         low[self.last_v] = min(0.0, robot.v_min_mps / robot.v_max_mps)
         low[self.last_omega] = -1.0

@@ -23,6 +23,8 @@ OUTCOMES = ("success", "collision", "timeout")
 """How an episode ends; ``info["outcome"]`` is one of these, or None while it runs."""
 START_ATTEMPTS = 20
 """Start cells tried per layout before the layout is redrawn."""
+GOAL_BATCH = 32
+"""Goal cells drawn at once per start when sampling by rejection."""
 LAYOUT_ATTEMPTS = 200
 """Layouts drawn before giving up on a world that has no room for the task."""
 
@@ -75,31 +77,45 @@ def free_space(
 def sample_start_goal(
     space: FreeSpace, min_distance_m: float, rng: np.random.Generator
 ) -> tuple[float, float, float, float, float] | None:
-    """(x, y, yaw, goal_x, goal_y) in the arena frame, or None if this layout has no room."""
-    if space.spawn_cells.size == 0:
+    """(x, y, yaw, goal_x, goal_y) in the arena frame, or None if this layout has no room.
+
+    The start is uniform over spawnable cells; the goal uniform over the spawnable cells of
+    the start's region at least ``min_distance_m`` away (first by rejection from a batch of
+    uniform draws, which is cheap and exactly uniform; if none of the batch qualifies, from
+    the full list). Both are jittered uniformly within their cell.
+    """
+    cells = space.spawn_cells
+    if cells.size == 0:
         return None
-    nx = len(space.xs)
-    cell = GRID_RESOLUTION_M
-    cx = space.xs[space.spawn_cells % nx]
-    cy = space.ys[space.spawn_cells // nx]
+    nx, cell = len(space.xs), GRID_RESOLUTION_M
     # Jitter moves each point by at most half a cell diagonal: keep the margin on both ends.
-    need = min_distance_m + cell * math.sqrt(2)
+    need_sq = (min_distance_m + cell * math.sqrt(2)) ** 2
+
+    def valid(start: int, candidates: np.ndarray) -> np.ndarray:
+        same = space.region[candidates] == space.region[start]
+        dx = space.xs[candidates % nx] - space.xs[start % nx]
+        dy = space.ys[candidates // nx] - space.ys[start // nx]
+        return same & (dx * dx + dy * dy >= need_sq)
+
     for _ in range(START_ATTEMPTS):
-        k = int(rng.integers(space.spawn_cells.size))
-        same = space.region[space.spawn_cells] == space.region[space.spawn_cells[k]]
-        far = (cx - cx[k]) ** 2 + (cy - cy[k]) ** 2 >= need**2
-        goals = np.flatnonzero(same & far)
-        if goals.size == 0:
-            continue
-        g = int(goals[rng.integers(goals.size)])
+        start = int(cells[rng.integers(cells.size)])
+        batch = cells[rng.integers(cells.size, size=GOAL_BATCH)]
+        ok = np.flatnonzero(valid(start, batch))
+        if ok.size:
+            goal = int(batch[ok[0]])
+        else:
+            every = cells[valid(start, cells)]
+            if every.size == 0:
+                continue
+            goal = int(every[rng.integers(every.size)])
         jitter = rng.uniform(-cell / 2, cell / 2, size=4)
         yaw = float(rng.uniform(-math.pi, math.pi))
         return (
-            float(cx[k] + jitter[0]),
-            float(cy[k] + jitter[1]),
+            float(space.xs[start % nx] + jitter[0]),
+            float(space.ys[start // nx] + jitter[1]),
             yaw,
-            float(cx[g] + jitter[2]),
-            float(cy[g] + jitter[3]),
+            float(space.xs[goal % nx] + jitter[2]),
+            float(space.ys[goal // nx] + jitter[3]),
         )
     return None
 

@@ -1,0 +1,5 @@
+"""`python -m navrl` runs the CLI."""
+
+from navrl.cli import app
+
+app()
