@@ -10,7 +10,7 @@ import pytest
 
 from navrl.config import LidarConfig
 from navrl.sim import NavEnv
-from navrl.sim.bullet import MAX_RAYS_PER_CALL, BulletWorld
+from navrl.sim.bullet import MAX_RAYS_PER_CALL, BulletWorld, box_outline
 from navrl.sim.robot import beam_angles, integrate_unicycle
 
 EXACT = {"lidar.noise_std_m": 0.0, "lidar.dropout_prob": 0.0}
@@ -219,7 +219,7 @@ def test_progress_reward_pays_for_distance_gained() -> None:
 
 def test_ray_batches_above_the_pybullet_limit_are_split() -> None:
     world = BulletWorld(ray_threads=0)
-    world.add_box(2.0, 0.0, 1.0, 1.0)
+    world.add_obstacles([box_outline(1.0, 1.0)], 2.0, 0.0)
     n = MAX_RAYS_PER_CALL * 2 + 5
     origins = np.zeros((n, 3))
     origins[:, 2] = 0.25

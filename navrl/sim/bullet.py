@@ -1,10 +1,13 @@
-"""One pybullet DIRECT client: static boxes and cylinders, kinematic robots, batched rays.
+"""One pybullet DIRECT client: static obstacles, kinematic robots, batched rays.
 
 Nothing here knows about robots' tasks or learning: it is the geometry engine. Bodies are
 created once and moved by teleporting (creating and removing bodies leaks collision shapes).
-Everything happens in a horizontal slice at :data:`SCAN_HEIGHT_M`: obstacles are tall
-boxes and vertical capsules (a capsule reads like a cylinder at that height and traces rays
-4x faster than pybullet's cylinder), and a robot is a sphere whose equator is the footprint.
+Everything happens in a horizontal slice at :data:`SCAN_HEIGHT_M`. Box obstacles are
+vertical prisms over their outline, stored as triangle meshes: pybullet traces a ray against
+a triangle mesh analytically, measured 1.8x faster than against its box shape (which it
+casts with GJK), with identical ranges. Round obstacles are vertical capsules: exactly round,
+and 4x faster to trace than pybullet's cylinder (a polygon would misread grazing rays by
+centimetres). A robot is a sphere whose equator is the footprint.
 """
 
 from __future__ import annotations
@@ -52,6 +55,33 @@ def _yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
     return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
 
 
+def box_outline(size_x: float, size_y: float, x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> np.ndarray:
+    """(4, 2) corners, counter-clockwise, of a rectangle of the given sides (m) at (x, y, yaw)."""
+    local = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64) * (size_x / 2, size_y / 2)
+    c, s = math.cos(yaw), math.sin(yaw)
+    return local @ np.array([[c, s], [-s, c]]) + (x, y)
+
+
+def prism_mesh(outlines: list[np.ndarray]) -> tuple[list[list[float]], list[int]]:
+    """Vertices and triangle indices of the side walls of vertical prisms over the outlines.
+
+    The prisms reach OBSTACLE_HALF_HEIGHT_M above and below the body's origin. They have no
+    caps: rays are horizontal and the robot stays on the scan plane, so nothing meets them.
+    """
+    h = OBSTACLE_HALF_HEIGHT_M
+    vertices: list[list[float]] = []
+    indices: list[int] = []
+    for outline in outlines:
+        base, k = len(vertices), len(outline)
+        for px, py in outline:
+            vertices += [[float(px), float(py), -h], [float(px), float(py), h]]
+        for i in range(k):
+            j = (i + 1) % k
+            lo_i, hi_i, lo_j, hi_j = base + 2 * i, base + 2 * i + 1, base + 2 * j, base + 2 * j + 1
+            indices += [lo_i, lo_j, hi_j, lo_i, hi_j, hi_i]
+    return vertices, indices
+
+
 class BulletWorld:
     """A pybullet DIRECT client holding one scene. ``close()`` may be called more than once."""
 
@@ -59,26 +89,42 @@ class BulletWorld:
         self.cid = pb.connect(pb.DIRECT)
         self.ray_threads = ray_threads
         pb.setGravity(0, 0, 0, physicsClientId=self.cid)
-        self._sphere_shapes: dict[float, int] = {}
+        self._shapes: dict[object, int] = {}
 
     # -- bodies ------------------------------------------------------------------------
 
-    def add_box(self, x: float, y: float, size_x: float, size_y: float, yaw: float = 0.0) -> int:
-        """A static box of the given side lengths (m) centred at (x, y); returns its body id."""
-        shape = pb.createCollisionShape(
-            pb.GEOM_BOX,
-            halfExtents=[size_x / 2, size_y / 2, OBSTACLE_HALF_HEIGHT_M],
-            physicsClientId=self.cid,
-        )
+    def add_obstacles(
+        self, outlines: list[np.ndarray], x: float = 0.0, y: float = 0.0, yaw: float = 0.0
+    ) -> int:
+        """A static body of vertical prisms over ``outlines`` ((K, 2) arrays in the body frame,
+        m), placed at (x, y, yaw); it can be moved later. Returns its body id.
+
+        Bodies with the same outlines share one collision shape.
+        """
+        key = tuple(np.round(o, 9).tobytes() for o in outlines)
+        shape = self._shapes.get(key)
+        if shape is None:
+            vertices, indices = prism_mesh(outlines)
+            shape = pb.createCollisionShape(
+                pb.GEOM_MESH,
+                vertices=vertices,
+                indices=indices,
+                flags=pb.GEOM_FORCE_CONCAVE_TRIMESH,
+                physicsClientId=self.cid,
+            )
+            self._shapes[key] = shape
         return pb.createMultiBody(
             0, shape, -1, [x, y, SCAN_HEIGHT_M], _yaw_quaternion(yaw), physicsClientId=self.cid
         )
 
-    def add_cylinder(self, x: float, y: float, radius: float) -> int:
-        """A static vertical pillar of the given radius (m) centred at (x, y)."""
-        shape = pb.createCollisionShape(
-            pb.GEOM_CAPSULE, radius=radius, height=2 * OBSTACLE_HALF_HEIGHT_M, physicsClientId=self.cid
-        )
+    def add_cylinder(self, radius: float, x: float = 0.0, y: float = 0.0) -> int:
+        """A static vertical pillar of the given radius (m) at (x, y); it can be moved later."""
+        shape = self._shapes.get(("capsule", radius))
+        if shape is None:
+            shape = pb.createCollisionShape(
+                pb.GEOM_CAPSULE, radius=radius, height=2 * OBSTACLE_HALF_HEIGHT_M, physicsClientId=self.cid
+            )
+            self._shapes["capsule", radius] = shape
         return pb.createMultiBody(0, shape, -1, [x, y, SCAN_HEIGHT_M], physicsClientId=self.cid)
 
     def add_robot(self, x: float, y: float, radius: float) -> int:
@@ -87,10 +133,10 @@ class BulletWorld:
         It has mass so that pybullet computes its contacts with the static obstacles; the
         simulation is never stepped, so mass and gravity play no part.
         """
-        shape = self._sphere_shapes.get(radius)
+        shape = self._shapes.get(("sphere", radius))
         if shape is None:
             shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=radius, physicsClientId=self.cid)
-            self._sphere_shapes[radius] = shape
+            self._shapes["sphere", radius] = shape
         return pb.createMultiBody(1.0, shape, -1, [x, y, SCAN_HEIGHT_M], physicsClientId=self.cid)
 
     def move(self, body: int, x: float, y: float, yaw: float = 0.0) -> None:

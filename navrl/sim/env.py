@@ -21,7 +21,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from navrl.config import SimConfig, apply_overrides
-from navrl.sim.bullet import SCAN_HEIGHT_M, BulletWorld
+from navrl.sim.bullet import SCAN_HEIGHT_M, BulletWorld, box_outline
 from navrl.sim.robot import ActionMap, Lidar, ObsLayout, integrate_unicycle
 from navrl.sim.task import (
     LAYOUT_ATTEMPTS,
@@ -122,22 +122,24 @@ class NavSim:
     # -- construction ------------------------------------------------------------------
 
     def _build_tiles(self) -> None:
+        """Per tile: one static mesh body for the walls and fixed boxes, a capsule per fixed
+        cylinder, one body per random obstacle (parked until an episode places it), a robot."""
         b, w = self.bullet, self.world
+        fixed = [box_outline(*box.size_m, *box.center_m, box.yaw_rad) for box in (*w.walls, *w.boxes)]
         self.robot_ids: list[int] = []
         self.random_box_ids: list[list[int]] = []
         self.random_cyl_ids: list[list[int]] = []
         for ox, oy in self.origin_N2:
-            for box in (*w.walls, *w.boxes):
-                b.add_box(ox + box.center_m[0], oy + box.center_m[1], *box.size_m, box.yaw_rad)
-            for cyl in w.cylinders:
-                b.add_cylinder(ox + cyl.center_m[0], oy + cyl.center_m[1], cyl.radius_m)
-            boxes = [b.add_box(0.0, 0.0, *size) for size in w.random.boxes_m]
-            cyls = [b.add_cylinder(0.0, 0.0, r) for r in w.random.cylinders_m]
+            b.add_obstacles(fixed, float(ox), float(oy))
+            for c in w.cylinders:
+                b.add_cylinder(c.radius_m, ox + c.center_m[0], oy + c.center_m[1])
+            boxes = [b.add_obstacles([box_outline(*size)]) for size in w.random.boxes_m]
+            cyls = [b.add_cylinder(r) for r in w.random.cylinders_m]
             for body in (*boxes, *cyls):
                 b.park(body)
             self.random_box_ids.append(boxes)
             self.random_cyl_ids.append(cyls)
-            self.robot_ids.append(b.add_robot(ox, oy, self.config.robot.radius_m))
+            self.robot_ids.append(b.add_robot(float(ox), float(oy), self.config.robot.radius_m))
 
     # -- episodes ----------------------------------------------------------------------
 
