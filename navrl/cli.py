@@ -24,6 +24,8 @@ app = typer.Typer(
 )
 worlds_app = typer.Typer(help="The built-in arenas, and world files.", no_args_is_help=True)
 app.add_typer(worlds_app, name="worlds")
+config_app = typer.Typer(help="The settings navrl knows.", no_args_is_help=True)
+app.add_typer(config_app, name="config")
 
 console = Console()
 err_console = Console(stderr=True)
@@ -127,6 +129,24 @@ def worlds_show(
     )
     if output is not None:
         console.print(f"wrote {output}")
+
+
+# -- navrl config ------------------------------------------------------------------------
+
+
+@config_app.command("keys")
+def config_keys(as_json: JsonOpt = False) -> None:
+    """List every simulator setting (the keys of --set) with its default and meaning."""
+    from navrl.config import SimConfig, describe
+
+    rows = describe(SimConfig)
+    if as_json:
+        print_json(rows)
+        return
+    table = Table("key", "default", "meaning")
+    for r in rows:
+        table.add_row(r["key"], json.dumps(r["default"]), r["help"])
+    console.print(table)
 
 
 # -- navrl rollout ------------------------------------------------------------------------

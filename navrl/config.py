@@ -63,6 +63,28 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return plain(cfg)
 
 
+def describe(cls: type, prefix: str = "") -> list[dict[str, Any]]:
+    """Every leaf setting of dataclass ``cls``: dotted key, type, default and docstring."""
+    hints = typing.get_type_hints(cls)
+    docs = field_docs(cls)
+    defaults = cls()
+    rows: list[dict[str, Any]] = []
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        if dataclasses.is_dataclass(tp):
+            rows += describe(tp, f"{prefix}{f.name}.")
+            continue
+        rows.append(
+            {
+                "key": f"{prefix}{f.name}",
+                "type": _type_name(tp),
+                "default": to_dict(getattr(defaults, f.name)),
+                "help": docs.get(f.name, ""),
+            }
+        )
+    return rows
+
+
 def _type_name(tp: Any) -> str:
     if isinstance(tp, type):
         return tp.__name__

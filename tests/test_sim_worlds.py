@@ -14,7 +14,16 @@ from navrl.errors import ConfigError, NavrlError
 from navrl.sim import WORLDS, NavEnv, get_world
 from navrl.sim.render import save_png, snapshot
 from navrl.sim.task import free_space, sample_start_goal
-from navrl.sim.worlds import Box, Cylinder, clearance_grid, grid_centers, load_world_file
+from navrl.sim.worlds import (
+    Box,
+    Cylinder,
+    clearance_grid,
+    draw_layout,
+    grid_centers,
+    layout_shapes,
+    load_world_file,
+    with_layout_clearance,
+)
 
 
 def test_registry_has_the_required_arenas() -> None:
@@ -76,11 +85,22 @@ def test_clearance_grid_is_the_exact_signed_distance() -> None:
     assert grid[j, i] == pytest.approx(abs(xs[i] - 1.5), abs=1e-9)
     j, i = np.argmin(abs(ys + 1.0)), np.argmin(abs(xs + 1.0))
     assert grid[j, i] == pytest.approx(math.hypot(xs[i] + 1, ys[j] + 1) - 0.5, abs=1e-9)
-    # the windowed version agrees wherever it is below its reach
-    windowed = clearance_grid(world, [box], [cyl], reach_m=0.4)
-    near = grid < 0.4
-    np.testing.assert_allclose(windowed[near], grid[near])
-    assert np.all(windowed[~near] >= 0.4)
+
+
+def test_layout_clearance_matches_the_exact_grid_below_its_reach() -> None:
+    world = get_world("warehouse")
+    rng = np.random.default_rng(3)
+    fixed = clearance_grid(world, list(world.walls) + list(world.boxes), list(world.cylinders))
+    for _ in range(10):
+        layout = draw_layout(world, rng)
+        # put one obstacle half outside the arena to exercise the window clipping
+        layout.box_xy[0] = (world.size_m[0] / 2, 0.1)
+        boxes, cyls = layout_shapes(world, layout)
+        exact = clearance_grid(world, boxes, cyls)
+        windowed = with_layout_clearance(fixed, world, layout, reach_m=0.4)
+        near = exact < 0.4
+        np.testing.assert_allclose(windowed[near], exact[near], atol=1e-12)
+        assert np.all(windowed[~near] >= 0.4 - 1e-12)
 
 
 def test_a_layout_with_no_room_returns_none() -> None:

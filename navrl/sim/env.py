@@ -40,7 +40,7 @@ from navrl.sim.worlds import (
     clearance_grid,
     draw_layout,
     get_world,
-    layout_shapes,
+    with_layout_clearance,
 )
 
 _NO_OUTCOME = None
@@ -160,12 +160,7 @@ class NavSim:
     def _layout_space(self, layout: Layout) -> FreeSpace:
         if len(layout.box_xy) + len(layout.cylinder_xy) == 0:
             return self._fixed_space
-        boxes, cyls = layout_shapes(self.world, layout)
-        random_boxes = boxes[len(boxes) - len(layout.box_xy) :]
-        random_cyls = cyls[len(cyls) - len(layout.cylinder_xy) :]
-        clearance = clearance_grid(
-            self.world, random_boxes, random_cyls, reach_m=self._clearance_reach_m, base=self._fixed_clearance
-        )
+        clearance = with_layout_clearance(self._fixed_clearance, self.world, layout, self._clearance_reach_m)
         return free_space(clearance, self.world, self.config.robot.radius_m, self.config.task.clearance_m)
 
     def _draw_episode(

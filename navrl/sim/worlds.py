@@ -17,12 +17,13 @@ Worlds come from the built-in registry (:data:`WORLDS`) or from a TOML/JSON file
     boxes_m = [[0.5, 0.5], [0.8, 0.3]]   # sizes of the random boxes
     cylinders_m = [0.15]                 # radii of the random cylinders
 
-:func:`clearance_grid` rasterises a layout's distance to the nearest wall or obstacle, the
-basis for sampling start and goal poses in reachable free space.
+:func:`clearance_grid` and :func:`with_layout_clearance` rasterise a layout's distance to the
+nearest wall or obstacle, the basis for sampling start and goal poses in reachable free space.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import tomllib
@@ -37,7 +38,7 @@ from navrl.errors import ConfigError, NavrlError, require
 
 WALL_THICKNESS_M = 0.1
 """Thickness of the perimeter walls (m)."""
-GRID_RESOLUTION_M = 0.05
+GRID_RESOLUTION_M = 0.1
 """Cell size of the clearance grid used to sample free space (m)."""
 
 
@@ -168,6 +169,7 @@ def layout_shapes(world: World, layout: Layout) -> tuple[list[Box], list[Cylinde
     return boxes, cylinders
 
 
+@functools.lru_cache(maxsize=64)
 def grid_centers(world: World) -> tuple[np.ndarray, np.ndarray]:
     """x (W,) and y (H,) coordinates of the clearance grid's cell centres (m)."""
     w, h = world.size_m
@@ -178,49 +180,91 @@ def grid_centers(world: World) -> tuple[np.ndarray, np.ndarray]:
     return xs, ys
 
 
-def clearance_grid(
-    world: World,
-    boxes: list[Box],
-    cylinders: list[Cylinder],
-    *,
-    reach_m: float = math.inf,
-    base: np.ndarray | None = None,
-) -> np.ndarray:
+def _box_sdf(px, py, cx, cy, yaw, hx, hy):
+    """Signed distance from points (px, py) to rectangles (centre, yaw, half sides); broadcasts."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    dx, dy = px - cx, py - cy
+    qx = np.abs(c * dx + s * dy) - hx
+    qy = np.abs(c * dy - s * dx) - hy
+    inside = np.minimum(np.maximum(qx, qy), 0.0)
+    np.maximum(qx, 0.0, out=qx)
+    np.maximum(qy, 0.0, out=qy)
+    return np.sqrt(qx * qx + qy * qy) + inside  # sqrt beats np.hypot 3x here
+
+
+def clearance_grid(world: World, boxes: list[Box], cylinders: list[Cylinder]) -> np.ndarray:
     """(H, W) distance from each cell centre to the nearest surface of the given shapes (m).
 
-    Negative inside a shape. Each shape's exact signed distance is computed only for cells
-    within ``reach_m`` of the shape's bounding circle, so values of ``reach_m`` and more are
-    lower bounds of the true clearance ("far enough"). ``base`` (H, W) is a clearance to take
-    the minimum with (for example that of the fixed shapes); it is not modified.
+    Exact signed distance (negative inside a shape), the minimum over shapes; inf if none.
     """
     xs, ys = grid_centers(world)
-    dist = np.full((len(ys), len(xs)), np.inf) if base is None else base.copy()
-    cell_x, cell_y = xs[1] - xs[0] if len(xs) > 1 else 1.0, ys[1] - ys[0] if len(ys) > 1 else 1.0
-
-    def window(cx: float, cy: float, extent: float) -> tuple[slice, slice]:
-        if math.isinf(reach_m):
-            return slice(None), slice(None)
-        r = extent + reach_m
-        i0 = max(0, math.floor((cx - r - xs[0]) / cell_x))
-        i1 = min(len(xs), math.ceil((cx + r - xs[0]) / cell_x) + 1)
-        j0 = max(0, math.floor((cy - r - ys[0]) / cell_y))
-        j1 = min(len(ys), math.ceil((cy + r - ys[0]) / cell_y) + 1)
-        return slice(j0, max(j0, j1)), slice(i0, max(i0, i1))
-
+    px, py = xs[None, :], ys[:, None]
+    dist = np.full((len(ys), len(xs)), np.inf)
     for b in boxes:
-        rows, cols = window(*b.center_m, math.hypot(*b.size_m) / 2)
-        dx = xs[cols][None, :] - b.center_m[0]
-        dy = ys[rows][:, None] - b.center_m[1]
-        c, s = math.cos(b.yaw_rad), math.sin(b.yaw_rad)
-        qx = np.abs(c * dx + s * dy) - b.size_m[0] / 2
-        qy = np.abs(c * dy - s * dx) - b.size_m[1] / 2
-        d = np.hypot(np.maximum(qx, 0), np.maximum(qy, 0)) + np.minimum(np.maximum(qx, qy), 0)
-        np.minimum(dist[rows, cols], d, out=dist[rows, cols])
+        d = _box_sdf(px, py, b.center_m[0], b.center_m[1], b.yaw_rad, b.size_m[0] / 2, b.size_m[1] / 2)
+        np.minimum(dist, d, out=dist)
     for cyl in cylinders:
-        rows, cols = window(*cyl.center_m, cyl.radius_m)
-        d = np.hypot(xs[cols][None, :] - cyl.center_m[0], ys[rows][:, None] - cyl.center_m[1]) - cyl.radius_m
-        np.minimum(dist[rows, cols], d, out=dist[rows, cols])
+        np.minimum(dist, np.hypot(px - cyl.center_m[0], py - cyl.center_m[1]) - cyl.radius_m, out=dist)
     return dist
+
+
+def with_layout_clearance(base: np.ndarray, world: World, layout: Layout, reach_m: float) -> np.ndarray:
+    """``base`` (H, W) lowered by the distance to the layout's random obstacles.
+
+    Each obstacle's exact signed distance is computed only in a square window reaching
+    ``reach_m`` beyond its bounding circle (all windows in one batch), so cells where the
+    result is ``reach_m`` or more may overstate the clearance: callers may only compare the
+    result with thresholds below ``reach_m``. ``base`` is not modified.
+    """
+    xs, ys = grid_centers(world)
+    r = world.random
+    sizes = np.asarray(r.boxes_m, dtype=np.float64).reshape(-1, 2)
+    radii = np.asarray(r.cylinders_m, dtype=np.float64)
+    extent = max([*(np.hypot(sizes[:, 0], sizes[:, 1]) / 2), *radii, 0.0])
+    cell = xs[1] - xs[0] if len(xs) > 1 else GRID_RESOLUTION_M
+    pad = math.ceil((extent + reach_m) / cell) + 1
+    win = np.arange(-pad, pad + 1)
+    h, w = base.shape
+    padded = np.full((h + 2 * pad, w + 2 * pad), np.inf)
+    padded[pad : pad + h, pad : pad + w] = base
+
+    def lower(centers: np.ndarray, sdf_of) -> None:
+        if len(centers) == 0:
+            return
+        ic = np.rint((centers[:, 0] - xs[0]) / cell).astype(np.int64)
+        jc = np.rint((centers[:, 1] - ys[0]) / cell).astype(np.int64)
+        px = xs[0] + (ic[:, None] + win) * cell  # (K, 2·pad+1)
+        py = ys[0] + (jc[:, None] + win) * cell
+        d = sdf_of(px[:, None, :], py[:, :, None])  # (K, rows, cols)
+        n = len(win)
+        for k in range(len(centers)):
+            # The window spans cells ic - pad .. ic + pad, i.e. ic .. ic + 2 pad in padded indices.
+            i0, j0 = max(0, ic[k]), max(0, jc[k])
+            i1, j1 = min(w + 2 * pad, ic[k] + n), min(h + 2 * pad, jc[k] + n)
+            if i0 >= i1 or j0 >= j1:
+                continue  # entirely off the grid
+            view = padded[j0:j1, i0:i1]
+            np.minimum(view, d[k, j0 - jc[k] : j1 - jc[k], i0 - ic[k] : i1 - ic[k]], out=view)
+
+    bx, yaw = layout.box_xy, layout.box_yaw[:, None, None]
+    lower(
+        bx,
+        lambda px, py: _box_sdf(
+            px,
+            py,
+            bx[:, 0, None, None],
+            bx[:, 1, None, None],
+            yaw,
+            sizes[:, 0, None, None] / 2,
+            sizes[:, 1, None, None] / 2,
+        ),
+    )
+    cx = layout.cylinder_xy
+    lower(
+        cx,
+        lambda px, py: np.hypot(px - cx[:, 0, None, None], py - cx[:, 1, None, None]) - radii[:, None, None],
+    )
+    return padded[pad : pad + h, pad : pad + w]
 
 
 # ---------------------------------------------------------------------------------------
