@@ -10,6 +10,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from navrl import __version__
@@ -33,7 +34,7 @@ err_console = Console(stderr=True)
 
 def fail(exc: NavrlError) -> typer.Exit:
     """Print a user error in one line; the caller raises the returned Exit(1)."""
-    err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True, markup=True)
+    err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
     return typer.Exit(1)
 
 

@@ -1,0 +1,66 @@
+"""Persistence of runs, configs, checkpoints, metrics and evaluations (knows nothing of pybullet).
+
+``Store.open(url)`` opens a store; :func:`resolve_store_url` turns ``--store`` /
+``$NAVRL_STORE`` / the default ``./navrl.db`` into a URL; :func:`upgrade` and
+:func:`schema_status` back ``navrl db upgrade`` and ``navrl db current``.
+"""
+
+from navrl.store.store import (
+    DEFAULT_STORE_PATH,
+    SCHEMA_REVISION,
+    STORE_ENV,
+    BlobInfo,
+    Checkpoint,
+    CheckpointNotFoundError,
+    ChecksumError,
+    EpisodeResult,
+    Evaluation,
+    EvaluationNotFoundError,
+    MetricLogger,
+    MetricSeries,
+    NotFoundError,
+    Run,
+    RunNotFoundError,
+    SchemaStatus,
+    SchemaVersionError,
+    Store,
+    StoreBusyError,
+    StoreConflictError,
+    StoreError,
+    StoreOpenError,
+    StoreValueError,
+    display_url,
+    resolve_store_url,
+    schema_status,
+    upgrade,
+)
+
+__all__ = [
+    "DEFAULT_STORE_PATH",
+    "SCHEMA_REVISION",
+    "STORE_ENV",
+    "BlobInfo",
+    "Checkpoint",
+    "CheckpointNotFoundError",
+    "ChecksumError",
+    "EpisodeResult",
+    "Evaluation",
+    "EvaluationNotFoundError",
+    "MetricLogger",
+    "MetricSeries",
+    "NotFoundError",
+    "Run",
+    "RunNotFoundError",
+    "SchemaStatus",
+    "SchemaVersionError",
+    "Store",
+    "StoreBusyError",
+    "StoreConflictError",
+    "StoreError",
+    "StoreOpenError",
+    "StoreValueError",
+    "display_url",
+    "resolve_store_url",
+    "schema_status",
+    "upgrade",
+]
