@@ -283,3 +283,66 @@ def test_render_returns_an_image() -> None:
     assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8
     assert img.std() > 0  # not a blank canvas
     env.close()
+
+
+def _drive(env, actions, start_obs):
+    """Step a VecNavEnv through actions; returns every obs, reward and flag in one digest."""
+    h = hashlib.sha256(start_obs.tobytes())
+    for a in actions:
+        obs, r, term, trunc, _ = env.step(a)
+        h.update(obs.tobytes())
+        h.update(r.tobytes())
+        h.update(term.tobytes() + trunc.tobytes())
+    return h.hexdigest()
+
+
+@pytest.mark.parametrize("world", ["boxes", "warehouse"])
+def test_state_round_trip_continues_exactly(world: str) -> None:
+    actions = np.random.default_rng(1).integers(0, 7, size=(600, 4))
+    straight = VecNavEnv(4, world=world)
+    straight.reset(seed=5)
+    for a in actions[:300]:
+        straight.step(a)
+    saved = straight.state()
+    expected = _drive(straight, actions[300:], straight.sim.observations())
+
+    resumed = VecNavEnv(4, world=world)
+    resumed.reset(seed=99)  # a different episode, to be overwritten
+    obs = resumed.load_state(saved)
+    assert _drive(resumed, actions[300:], obs) == expected
+    straight.close()
+    resumed.close()
+
+
+def test_state_survives_torch_save_with_weights_only(tmp_path) -> None:
+    torch = pytest.importorskip("torch")
+    env = NavEnv(world="boxes")
+    env.reset(seed=3)
+    for _ in range(20):
+        env.step(2)
+    state = env.state()
+    tensors = {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in state.items()}
+    tensors["layouts"] = [{k: torch.from_numpy(v) for k, v in lay.items()} for lay in state["layouts"]]
+    torch.save(tensors, tmp_path / "env.pt")
+    loaded = torch.load(tmp_path / "env.pt", weights_only=True)
+    plain = {k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in loaded.items()}
+    plain["layouts"] = [{k: v.numpy() for k, v in lay.items()} for lay in loaded["layouts"]]
+    other = NavEnv(world="boxes")
+    obs = other.load_state(plain)
+    np.testing.assert_array_equal(obs, env.sim.observations()[0])
+    a = env.step(3)
+    b = other.step(3)
+    np.testing.assert_array_equal(a[0], b[0])
+    assert a[1:4] == b[1:4]
+    env.close()
+    other.close()
+
+
+def test_loading_a_state_of_another_shape_is_refused() -> None:
+    env = VecNavEnv(2, world="boxes")
+    env.reset(seed=0)
+    other = VecNavEnv(3, world="boxes")
+    with pytest.raises(ValueError, match="cannot load"):
+        other.load_state(env.state())
+    env.close()
+    other.close()

@@ -311,6 +311,73 @@ class NavSim:
         extra[4] = self.last_w[sel] * (1.0 / lay.omega_max_radps)
         return obs
 
+    # -- saving and restoring ---------------------------------------------------------
+
+    _ARRAYS = (
+        "x",
+        "y",
+        "yaw",
+        "goal_x",
+        "goal_y",
+        "last_v",
+        "last_w",
+        "dist",
+        "path_m",
+        "steps",
+        "ranges_NB",
+        "true_ranges_NB",
+    )
+
+    def state(self) -> dict[str, Any]:
+        """Everything needed to continue exactly: poses, goals, layouts, counters, sensor
+        readings and every robot's generator. Plain data: numpy arrays, ints, strings."""
+        if any(layout is None for layout in self.layouts):
+            raise RuntimeError("NavSim.state() before every robot has been reset")
+        return {
+            "num_robots": self.n,
+            "world": self.world.name,
+            **{name: getattr(self, name).copy() for name in self._ARRAYS},
+            "layouts": [
+                {
+                    "box_xy": lay.box_xy.copy(),
+                    "box_yaw": lay.box_yaw.copy(),
+                    "cylinder_xy": lay.cylinder_xy.copy(),
+                }
+                for lay in self.layouts  # type: ignore[union-attr]
+            ],
+            "rngs": [rng.bit_generator.state for rng in self.rngs],
+        }
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`state` of a NavSim built with the same config."""
+        if int(state["num_robots"]) != self.n or state["world"] != self.world.name:
+            raise ValueError(
+                f"state of {state['num_robots']} robots in world '{state['world']}' cannot load into "
+                f"{self.n} robots in world '{self.world.name}'"
+            )
+        for name in self._ARRAYS:
+            value = np.asarray(state[name])
+            current = getattr(self, name)
+            if value.shape != current.shape:
+                raise ValueError(f"state field {name} has shape {value.shape}, expected {current.shape}")
+            setattr(self, name, value.astype(current.dtype, copy=True))
+        for i, (lay, rng_state) in enumerate(zip(state["layouts"], state["rngs"], strict=True)):
+            layout = Layout(
+                np.asarray(lay["box_xy"], dtype=np.float64).reshape(-1, 2),
+                np.asarray(lay["box_yaw"], dtype=np.float64).reshape(-1),
+                np.asarray(lay["cylinder_xy"], dtype=np.float64).reshape(-1, 2),
+            )
+            self._place_layout(i, layout)
+            self.layouts[i] = layout
+            rng = np.random.Generator(np.random.PCG64())
+            rng.bit_generator.state = rng_state
+            self.rngs[i] = rng
+        self.bullet.place_robots(self.robot_ids, self.origin_N2[:, 0] + self.x, self.origin_N2[:, 1] + self.y)
+
+    def observations(self) -> np.ndarray:
+        """The current observation of every robot (N, O), as the last step or reset returned it."""
+        return self._observe(None)
+
     def close(self) -> None:
         self.bullet.close()
 
@@ -361,6 +428,17 @@ class NavEnv(gym.Env):
         obs, r, term, trunc, info = self.sim.step(np.asarray([action]))
         self.path.append((float(self.sim.x[0]), float(self.sim.y[0])))
         return obs[0], float(r[0]), bool(term[0]), bool(trunc[0]), self._info(info["outcome"][0])
+
+    def state(self) -> dict[str, Any]:
+        """The simulator's full state (see NavSim.state), plus the rendered path."""
+        return {**self.sim.state(), "path": np.asarray(self.path, dtype=np.float64)}
+
+    def load_state(self, state: dict[str, Any]) -> np.ndarray:
+        """Continue from :meth:`state`; returns the current observation."""
+        self.sim.load_state(state)
+        self._np_random = self.sim.rngs[0]
+        self.path = [tuple(p) for p in np.asarray(state.get("path", np.zeros((0, 2)))).tolist()]
+        return self.sim.observations()[0]
 
     def _info(self, outcome: str | None) -> dict[str, Any]:
         return {
@@ -442,6 +520,15 @@ class VecNavEnv(VectorEnv):
             infos["distance_to_goal_m"] = self.sim.dist.copy()
             infos["path_length_m"] = self.sim.path_m.copy()
         return obs, r, term, trunc, infos
+
+    def state(self) -> dict[str, Any]:
+        """The simulator's full state (see NavSim.state)."""
+        return self.sim.state()
+
+    def load_state(self, state: dict[str, Any]) -> np.ndarray:
+        """Continue from :meth:`state`; returns the current observations (N, O)."""
+        self.sim.load_state(state)
+        return self.sim.observations()
 
     def _infos(self, outcome: np.ndarray) -> dict[str, Any]:
         return {
