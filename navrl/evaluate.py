@@ -1,0 +1,189 @@
+"""The evaluation protocol: a policy on fixed, seeded episodes, and the numbers it earns.
+
+Episode k of an evaluation with eval seed ``s`` is the episode a fresh robot generator
+seeded with ``s + k`` draws: its layout, start, goal and sensor noise. Evaluation seeds start
+at :data:`EVAL_SEED_OFFSET`, far from every training seed (training robot ``i`` of a run
+with seed ``r`` is seeded ``r · TRAIN_SEEDS_PER_RUN + i``), so no evaluation episode is a
+training episode. Episodes run in parallel on a VecNavEnv-style NavSim; which tile runs
+which episode is fixed by the schedule, so an evaluation is reproducible bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+
+from navrl.config import SimConfig
+from navrl.sim.env import NavSim
+from navrl.sim.task import OUTCOMES
+from navrl.store import EpisodeResult
+
+EVAL_SEED_OFFSET = 1_000_000_000
+"""Evaluation seeds are offset by this from the user's --seed."""
+TRAIN_SEEDS_PER_RUN = 10_000
+"""Training robot i of a run seeded r uses env seed r * TRAIN_SEEDS_PER_RUN + i."""
+MAX_RUN_SEED = EVAL_SEED_OFFSET // TRAIN_SEEDS_PER_RUN - 1
+"""The largest run seed whose training seeds stay below every evaluation seed."""
+EVAL_PARALLEL_ROBOTS = 16
+"""Robots that run evaluation episodes side by side."""
+Z_95 = 1.959963984540054
+"""The standard normal quantile for a two-sided 95% interval."""
+
+Policy = Callable[[np.ndarray], np.ndarray]
+"""Maps observations (N, O) to env actions for N robots."""
+
+
+def eval_seed(seed: int) -> int:
+    """The first env seed of an evaluation requested with ``--seed seed``."""
+    return EVAL_SEED_OFFSET + seed
+
+
+def train_seed(seed: int) -> int:
+    """The env seed of training robot 0 of a run with ``seed``."""
+    return seed * TRAIN_SEEDS_PER_RUN
+
+
+def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
+    """Wilson score interval for a binomial rate (exact coverage near 0 and 1, unlike ±1.96 SE)."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """The episodes of one evaluation and their summary."""
+
+    world: str
+    eval_seed: int
+    deterministic: bool
+    episodes: list[EpisodeResult]
+    rates: dict[str, float] = field(init=False)
+    intervals: dict[str, tuple[float, float]] = field(init=False)
+
+    def __post_init__(self) -> None:
+        n = len(self.episodes)
+        counts = {o: sum(e.outcome == o for e in self.episodes) for o in OUTCOMES}
+        object.__setattr__(self, "rates", {o: counts[o] / n for o in OUTCOMES})
+        object.__setattr__(self, "intervals", {o: wilson_interval(counts[o], n) for o in OUTCOMES})
+
+    @property
+    def mean_return(self) -> float:
+        return float(np.mean([e.episode_return for e in self.episodes]))
+
+    @property
+    def mean_steps(self) -> float:
+        return float(np.mean([e.steps for e in self.episodes]))
+
+    @property
+    def mean_path_length_m(self) -> float:
+        return float(np.mean([e.path_length_m for e in self.episodes]))
+
+    @property
+    def spl(self) -> float:
+        """Success weighted by path length: mean of S · l / max(p, l), l the straight-line
+        start-goal distance (a lower bound of the shortest path, so SPL is understated where
+        obstacles force detours)."""
+        terms = [
+            (e.outcome == "success") * e.optimal_distance_m / max(e.path_length_m, e.optimal_distance_m)
+            for e in self.episodes
+        ]
+        return float(np.mean(terms))
+
+    def summary(self) -> dict[str, Any]:
+        """The figures the store keeps (keyword arguments of Store.add_evaluation)."""
+        return {
+            "world": self.world,
+            "eval_seed": self.eval_seed,
+            "deterministic": self.deterministic,
+            "success_rate": self.rates["success"],
+            "collision_rate": self.rates["collision"],
+            "timeout_rate": self.rates["timeout"],
+            "mean_return": self.mean_return,
+            "mean_steps": self.mean_steps,
+            "mean_path_length_m": self.mean_path_length_m,
+            "spl": self.spl,
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """Summary, 95% intervals and episode count as plain data (for --json)."""
+        return {
+            **self.summary(),
+            "episodes": len(self.episodes),
+            "ci95": {f"{o}_rate": list(self.intervals[o]) for o in OUTCOMES},
+        }
+
+
+def evaluate_policy(
+    policy: Policy,
+    sim_config: SimConfig,
+    *,
+    episodes: int,
+    seed: int,
+    deterministic: bool = True,
+    parallel: int = EVAL_PARALLEL_ROBOTS,
+) -> EvalResult:
+    """Run ``episodes`` episodes seeded ``seed, seed + 1, …`` with ``policy``.
+
+    ``seed`` is the env seed of episode 0 (see :func:`eval_seed`). ``deterministic`` only
+    records how the caller built the policy.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    n = min(parallel, episodes)
+    sim = NavSim(sim_config, n)
+    try:
+        running: list[int | None] = [None] * n  # episode index each robot is running
+        returns = np.zeros(n)
+        straight = np.zeros(n)
+        results: dict[int, EpisodeResult] = {}
+        next_episode = 0
+
+        def start(i: int) -> None:
+            nonlocal next_episode
+            if next_episode >= episodes:
+                running[i] = None
+                return
+            running[i] = next_episode
+            sim.rngs[i] = seeding.np_random(seed + next_episode)[0]
+            next_episode += 1
+            sim.reset_robots([i])
+            returns[i] = 0.0
+            straight[i] = sim.dist[i]
+
+        for i in range(n):
+            start(i)
+        obs = sim.observations()
+        while any(k is not None for k in running):
+            _, reward, terminated, truncated, info = sim.step(policy(obs))
+            returns += reward
+            for i in np.flatnonzero(terminated | truncated):
+                k = running[i]
+                if k is not None:
+                    results[k] = EpisodeResult(
+                        seed=seed + k,
+                        outcome=info["outcome"][i],
+                        episode_return=float(returns[i]),
+                        steps=int(sim.steps[i]),
+                        path_length_m=float(info["path_length_m"][i]),
+                        optimal_distance_m=float(straight[i]),
+                    )
+                start(i)
+            obs = sim.observations()
+    finally:
+        sim.close()
+    return EvalResult(
+        world=sim.world.name,
+        eval_seed=seed,
+        deterministic=deterministic,
+        episodes=[results[k] for k in range(episodes)],
+    )

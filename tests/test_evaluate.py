@@ -1,0 +1,78 @@
+"""The evaluation protocol: seeded episodes, rates with Wilson intervals, SPL."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from navrl.config import SimConfig, apply_overrides
+from navrl.evaluate import (
+    EVAL_SEED_OFFSET,
+    MAX_RUN_SEED,
+    TRAIN_SEEDS_PER_RUN,
+    eval_seed,
+    evaluate_policy,
+    train_seed,
+    wilson_interval,
+)
+
+
+def heading_policy(layout):
+    """Turn toward the goal: a scripted discrete policy that reaches goals in open rooms."""
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        s = obs[:, layout.goal_sin]
+        c = obs[:, layout.goal_cos]
+        # actions: 0..4 = full speed with ω = -1, -1/2, 0, 1/2, 1 × ω_max; 5, 6 turn on the spot
+        action = np.where(s > 0.3, 4, np.where(s < -0.3, 0, 2))
+        action = np.where((c < 0) & (s >= 0), 6, np.where((c < 0) & (s < 0), 5, action))
+        return action
+
+    return policy
+
+
+def test_wilson_interval_known_values() -> None:
+    lo, hi = wilson_interval(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)
+    lo, hi = wilson_interval(190, 200)
+    assert lo == pytest.approx(0.9104, abs=1e-3) and hi == pytest.approx(0.9728, abs=1e-3)
+    assert wilson_interval(5, 5)[1] == 1.0
+
+
+def test_eval_seeds_never_meet_training_seeds() -> None:
+    # run seeds are limited to [0, MAX_RUN_SEED]: every training robot seed lies below eval seeds
+    assert eval_seed(0) == EVAL_SEED_OFFSET
+    assert train_seed(MAX_RUN_SEED) + TRAIN_SEEDS_PER_RUN - 1 < eval_seed(0)
+
+
+def _sim(world: str) -> SimConfig:
+    return apply_overrides(SimConfig(), {"world": world})
+
+
+def test_a_goal_seeking_policy_succeeds_in_the_empty_room() -> None:
+    from navrl.sim import NavEnv
+
+    layout = NavEnv(world="empty").obs_layout
+    result = evaluate_policy(heading_policy(layout), _sim("empty"), episodes=24, seed=eval_seed(0))
+    assert len(result.episodes) == 24
+    assert result.rates["success"] == 1.0
+    assert 0.5 < result.spl <= 1.0
+    assert [e.seed for e in result.episodes] == [eval_seed(0) + k for k in range(24)]
+    lo, hi = result.intervals["success"]
+    assert lo > 0.85 and hi == 1.0
+    d = result.to_dict()
+    assert d["episodes"] == 24 and d["success_rate"] == 1.0
+
+
+def test_evaluation_is_reproducible_and_counts_every_outcome() -> None:
+    from navrl.sim import NavEnv
+
+    layout = NavEnv(world="boxes").obs_layout
+    cfg = apply_overrides(_sim("boxes"), {"task.max_steps": 60})
+    a = evaluate_policy(heading_policy(layout), cfg, episodes=40, seed=eval_seed(3))
+    b = evaluate_policy(heading_policy(layout), cfg, episodes=40, seed=eval_seed(3))
+    assert a.episodes == b.episodes
+    assert sum(a.rates.values()) == pytest.approx(1.0)
+    assert a.rates["collision"] > 0 and a.rates["success"] > 0  # boxes get in the way of a blind policy
+    assert a.spl <= a.rates["success"]
+    assert all(e.steps <= 60 for e in a.episodes)
