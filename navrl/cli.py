@@ -192,10 +192,6 @@ def rollout(
     console.print(f"{rates}; {result['steps_per_s']:.0f} env steps/s")
 
 
-if __name__ == "__main__":
-    app()
-
-
 # -- navrl db -----------------------------------------------------------------------------
 
 db_app = typer.Typer(
@@ -250,3 +246,452 @@ def db_current(store: StoreOpt = None, as_json: JsonOpt = False) -> None:
 
 
 app.add_typer(db_app, name="db")
+
+
+# -- runs: create, train, resume, eval, list, show, delete ---------------------------------
+
+runs_app = typer.Typer(help="The runs in the store: list, show, delete.", no_args_is_help=True)
+app.add_typer(runs_app, name="runs")
+
+RunArg = Annotated[str, typer.Argument(help="Run id or name.", show_default=False)]
+AlgoOpt = Annotated[str | None, typer.Option("--algo", help="dqn (discrete actions) or td3 (continuous).")]
+WorldOpt = Annotated[str | None, typer.Option("--world", help="World name or world file.")]
+StepsOpt = Annotated[int | None, typer.Option("--steps", min=1, help="Env steps to train (all robots).")]
+SeedOpt = Annotated[int | None, typer.Option("--seed", min=0, help="Run seed, 0..99,999.")]
+NameOpt = Annotated[str | None, typer.Option("--name", help="A unique name (generated when left out).")]
+ConfigOpt = Annotated[
+    Path | None, typer.Option("--config", help="A TOML config file ([sim.lidar], [dqn] …).")
+]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set", help="Override one setting, e.g. --set dqn.lr=3e-4 (repeatable; see navrl config keys)."
+    ),
+]
+EnvsOpt = Annotated[
+    int | None, typer.Option("--envs", min=1, help="Robots trained side by side (VecNavEnv).")
+]
+
+
+def _open_store(url: str | None):
+    from navrl.store import Store
+
+    return Store.open(url)
+
+
+def _create(store, *, algo, world, steps, seed, name, config_file, overrides, envs):
+    from navrl.config import build_run_config, to_dict
+
+    options = {
+        key: value
+        for key, value in (
+            ("algo", algo),
+            ("sim.world", world),
+            ("train.steps", steps),
+            ("train.seed", seed),
+            ("train.envs", envs),
+        )
+        if value is not None
+    }
+    cfg = build_run_config(
+        file=None if config_file is None else str(config_file), options=options, overrides=overrides or []
+    )
+    from navrl.sim.worlds import get_world
+
+    get_world(cfg.sim.world)  # an unknown world fails now, not when training starts
+    return store.create_run(
+        algo=cfg.algo,
+        world=cfg.sim.world,
+        config=to_dict(cfg),
+        seed=cfg.train.seed,
+        steps_planned=cfg.train.steps,
+        name=name,
+    )
+
+
+def _announce(run, as_json: bool) -> None:
+    if not as_json:
+        console.print(
+            f"run [bold]{run.id}[/] ([bold]{escape(run.name)}[/]): {run.algo} in {escape(run.world)}, "
+            f"{run.steps_planned:,} steps, seed {run.seed}",
+            highlight=False,
+        )
+
+
+@app.command()
+def create(
+    algo: AlgoOpt = None,
+    world: WorldOpt = None,
+    steps: StepsOpt = None,
+    seed: SeedOpt = None,
+    name: NameOpt = None,
+    config: ConfigOpt = None,
+    overrides: SetOpt = None,
+    envs: EnvsOpt = None,
+    store: StoreOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Create a run (config: defaults < --config file < --set) without training it."""
+    with user_errors(), _open_store(store) as st:
+        run = _create(
+            st,
+            algo=algo,
+            world=world,
+            steps=steps,
+            seed=seed,
+            name=name,
+            config_file=config,
+            overrides=overrides,
+            envs=envs,
+        )
+    if as_json:
+        print_json({"id": run.id, "name": run.name, "status": run.status})
+    else:
+        _announce(run, False)
+
+
+def _train_run(st, run, *, resume: bool, as_json: bool) -> None:
+    """Train ``run`` with a progress bar; exit 130 when interrupted."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from navrl.train import INTERRUPTED_EXIT_CODE, prepare, stop_on_signals
+
+    trainer = prepare(st, run, resume=resume)
+    _announce(run, as_json)
+    bar = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed:,}/{task.total:,} steps"),
+        TextColumn("{task.fields[sps]:>6,.0f} steps/s"),
+        TextColumn("ep {task.fields[episodes]:,}"),
+        TextColumn("eval success {task.fields[success]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err_console,
+        disable=as_json,
+        transient=False,
+    )
+    task = bar.add_task(
+        run.name, total=run.steps_planned, completed=trainer.loop.step, sps=0.0, episodes=0, success="-"
+    )
+
+    def show(p) -> None:
+        success = "-" if p.last_success is None else f"{p.last_success:.0%}"
+        bar.update(task, completed=p.step, sps=p.sps, episodes=p.episodes, success=success)
+
+    trainer.on_progress = show
+    try:
+        with bar, stop_on_signals() as stop:
+            result = trainer.train(stop)
+    except BaseException:
+        st.update_status(run.id, "failed")
+        raise
+    finally:
+        trainer.close()
+    if result.status == "interrupted":
+        err_console.print(
+            f"interrupted at {result.step:,} steps; checkpoint saved. Continue with: navrl resume {run.id}",
+            highlight=False,
+        )
+        if as_json:
+            print_json({"id": run.id, "name": run.name, "status": result.status, "step": result.step})
+        raise typer.Exit(INTERRUPTED_EXIT_CODE)
+    summary = None if result.evaluation is None else result.evaluation.to_dict()
+    if as_json:
+        print_json(
+            {
+                "id": run.id,
+                "name": run.name,
+                "status": result.status,
+                "step": result.step,
+                "wall_s": result.wall_s,
+                "evaluation": summary,
+            }
+        )
+        return
+    console.print(f"finished {result.step:,} steps in {result.wall_s:.0f} s")
+    if result.evaluation is not None:
+        _print_evaluation(result.evaluation.to_dict(), title=f"evaluation at {result.step:,} steps")
+
+
+@app.command()
+def train(
+    run_ref: Annotated[
+        str | None, typer.Argument(metavar="[RUN]", help="Train this created run instead.")
+    ] = None,
+    algo: AlgoOpt = None,
+    world: WorldOpt = None,
+    steps: StepsOpt = None,
+    seed: SeedOpt = None,
+    name: NameOpt = None,
+    config: ConfigOpt = None,
+    overrides: SetOpt = None,
+    envs: EnvsOpt = None,
+    store: StoreOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Create a run and train it (or train a run made by `navrl create`). Ctrl-C checkpoints."""
+    with user_errors(), _open_store(store) as st:
+        if run_ref is not None:
+            given = [algo, world, steps, seed, name, config, overrides, envs]
+            if any(v is not None for v in given):
+                raise NavrlError(
+                    "settings apply when a run is created; `navrl train RUN` trains it as created"
+                )
+            run = st.get_run(run_ref)
+        else:
+            run = _create(
+                st,
+                algo=algo,
+                world=world,
+                steps=steps,
+                seed=seed,
+                name=name,
+                config_file=config,
+                overrides=overrides,
+                envs=envs,
+            )
+        _announce(run, as_json)
+        _train_run(st, run, resume=False, as_json=as_json)
+
+
+@app.command()
+def resume(
+    run_ref: RunArg,
+    steps: Annotated[
+        int | None, typer.Option("--steps", min=1, help="Train to this many steps in all (extends the plan).")
+    ] = None,
+    store: StoreOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Continue a run exactly where its latest checkpoint left it."""
+    with user_errors(), _open_store(store) as st:
+        run = st.get_run(run_ref)
+        if steps is not None:
+            if steps <= run.steps_done:
+                raise NavrlError(
+                    f"run {run.id} ({run.name}) has done {run.steps_done:,} steps; --steps must be more"
+                )
+            run = st.update_run(run.id, steps_planned=steps)
+        if run.status == "created":
+            raise NavrlError(
+                f"run {run.id} ({run.name}) has not started; train it with `navrl train {run.id}`"
+            )
+        _train_run(st, run, resume=True, as_json=as_json)
+
+
+def _print_evaluation(ev: dict, *, title: str) -> None:
+    table = Table("metric", "value", "95% CI", title=title)
+    for outcome in ("success", "collision", "timeout"):
+        lo, hi = ev["ci95"][f"{outcome}_rate"]
+        table.add_row(f"{outcome} rate", f"{ev[f'{outcome}_rate']:.1%}", f"{lo:.1%} – {hi:.1%}")
+    table.add_row("mean return", f"{ev['mean_return']:.2f}", "")
+    table.add_row("mean steps", f"{ev['mean_steps']:.1f}", "")
+    table.add_row("mean path length", f"{ev['mean_path_length_m']:.2f} m", "")
+    table.add_row("SPL", f"{ev['spl']:.3f}", "")
+    console.print(table)
+    console.print(
+        f"{ev['episodes']} episodes in {ev['world']}, eval seed {ev['eval_seed']}, "
+        f"{'deterministic' if ev['deterministic'] else 'stochastic'} policy",
+        highlight=False,
+    )
+
+
+@app.command("eval")
+def eval_cmd(
+    run_ref: RunArg,
+    checkpoint: Annotated[str, typer.Option(help="best, last, or a step number.")] = "best",
+    world: Annotated[str | None, typer.Option(help="Evaluate in another world (transfer).")] = None,
+    episodes: Annotated[int, typer.Option(min=1, help="Episodes (fixed seeds).")] = 200,
+    seed: Annotated[
+        int, typer.Option(min=0, help="Evaluation seed: episode k uses env seed 10^9 + seed + k.")
+    ] = 0,
+    stochastic: Annotated[
+        bool, typer.Option("--stochastic", help="Keep exploring (ε or noise) while evaluating.")
+    ] = False,
+    store: StoreOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Measure a checkpoint on fixed episodes: success / collision / timeout with 95% CIs, return, SPL."""
+    from navrl.evaluate import evaluate_checkpoint
+
+    with user_errors(), _open_store(store) as st:
+        result, ckpt = evaluate_checkpoint(
+            st, run_ref, which=checkpoint, world=world, episodes=episodes, seed=seed, stochastic=stochastic
+        )
+    ev = result.to_dict()
+    if as_json:
+        print_json({"checkpoint_step": ckpt.step, **ev})
+        return
+    _print_evaluation(ev, title=f"run {ckpt.run_id}, checkpoint at {ckpt.step:,} steps ({ckpt.kind})")
+
+
+def _run_row(run) -> dict:
+    return {
+        "id": run.id,
+        "name": run.name,
+        "algo": run.algo,
+        "world": run.world,
+        "status": run.status,
+        "seed": run.seed,
+        "steps_done": run.steps_done,
+        "steps_planned": run.steps_planned,
+        "created_at": run.created_at.isoformat(),
+    }
+
+
+@runs_app.command("list")
+def runs_list(
+    status: Annotated[str | None, typer.Option(help="Only runs with this status.")] = None,
+    algo: Annotated[str | None, typer.Option(help="Only runs of this algorithm.")] = None,
+    world: Annotated[str | None, typer.Option(help="Only runs in this world.")] = None,
+    store: StoreOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """List the runs in the store."""
+    with user_errors(), _open_store(store) as st:
+        runs = st.list_runs(status=status, algo=algo, world=world)
+        last = {r.id: st.list_evaluations(r.id)[-1:] for r in runs}
+    rows = []
+    for r in runs:
+        row = _run_row(r)
+        row["last_success_rate"] = last[r.id][0].success_rate if last[r.id] else None
+        rows.append(row)
+    if as_json:
+        print_json(rows)
+        return
+    table = Table("id", "name", "algo", "world", "status", "seed", "steps", "last eval success")
+    for row in rows:
+        success = "-" if row["last_success_rate"] is None else f"{row['last_success_rate']:.0%}"
+        table.add_row(
+            str(row["id"]),
+            row["name"],
+            row["algo"],
+            row["world"],
+            row["status"],
+            str(row["seed"]),
+            f"{row['steps_done']:,}/{row['steps_planned']:,}",
+            success,
+        )
+    console.print(table)
+
+
+SPARK = "▁▂▃▄▅▆▇█"
+
+
+def sparkline(values: list[float], lo: float | None = None, hi: float | None = None) -> str:
+    """A one-line chart of values (lo..hi, default their range)."""
+    if not values:
+        return ""
+    lo = min(values) if lo is None else lo
+    hi = max(values) if hi is None else hi
+    span = hi - lo or 1.0
+    return "".join(
+        SPARK[min(len(SPARK) - 1, max(0, int((v - lo) / span * (len(SPARK) - 1) + 0.5)))] for v in values
+    )
+
+
+@runs_app.command("show")
+def runs_show(run_ref: RunArg, store: StoreOpt = None, as_json: JsonOpt = False) -> None:
+    """A run's config, status, checkpoints, last evaluation and learning curve."""
+    from navrl.config import RunConfig, flatten, to_dict
+
+    with user_errors(), _open_store(store) as st:
+        run = st.get_run(run_ref)
+        checkpoints = st.list_checkpoints(run.id)
+        evaluations = st.list_evaluations(run.id)
+        curve = st.metric_history(run.id, "eval/success_rate")
+        returns = st.metric_history(run.id, "train/episode_return")
+    if as_json:
+        print_json(
+            {
+                **_run_row(run),
+                "config": run.config,
+                "checkpoints": [
+                    {
+                        "id": c.id,
+                        "step": c.step,
+                        "kind": c.kind,
+                        "resumable": c.resumable,
+                        "size_bytes": c.size_bytes,
+                    }
+                    for c in checkpoints
+                ],
+                "evaluations": [
+                    {
+                        "step": e.step,
+                        "episodes": e.episodes,
+                        "success_rate": e.success_rate,
+                        "collision_rate": e.collision_rate,
+                        "timeout_rate": e.timeout_rate,
+                        "mean_return": e.mean_return,
+                        "world": e.world,
+                    }
+                    for e in evaluations
+                ],
+            }
+        )
+        return
+    console.print(
+        f"run [bold]{run.id}[/] [bold]{escape(run.name)}[/]: {run.algo} in {escape(run.world)}, "
+        f"{run.status}, {run.steps_done:,}/{run.steps_planned:,} steps, seed {run.seed}",
+        highlight=False,
+    )
+    defaults = flatten(to_dict(RunConfig()))
+    changed = {k: v for k, v in flatten(run.config).items() if defaults.get(k) != v}
+    if changed:
+        table = Table("setting", "value", "default", title="settings that differ from the defaults")
+        for k, v in changed.items():
+            table.add_row(k, json.dumps(v), json.dumps(defaults.get(k)))
+        console.print(table)
+    if checkpoints:
+        table = Table("step", "kind", "resumable", "size", title="checkpoints")
+        for c in checkpoints:
+            table.add_row(
+                f"{c.step:,}",
+                c.kind,
+                "yes" if c.resumable else "weights only",
+                f"{c.size_bytes / 1e6:.1f} MB",
+            )
+        console.print(table)
+    if evaluations:
+        e = evaluations[-1]
+        console.print(
+            f"last evaluation at {e.step:,} steps ({e.episodes} episodes in {e.world}): success "
+            f"{e.success_rate:.0%}, collision {e.collision_rate:.0%}, timeout {e.timeout_rate:.0%}, "
+            f"return {e.mean_return:.1f}",
+            highlight=False,
+        )
+    if len(curve.values) > 1:
+        console.print(
+            f"eval success  {sparkline(list(curve.values), 0.0, 1.0)}  "
+            f"({curve.steps[0]:,} → {curve.steps[-1]:,} steps)",
+            highlight=False,
+        )
+    if len(returns.values) > 1:
+        console.print(
+            f"train return  {sparkline(list(returns.values))}  "
+            f"({min(returns.values):.1f} … {max(returns.values):.1f})",
+            highlight=False,
+        )
+
+
+@runs_app.command("delete")
+def runs_delete(
+    run_ref: RunArg,
+    yes: Annotated[bool, typer.Option("--yes", "-y", help="Do not ask for confirmation.")] = False,
+    store: StoreOpt = None,
+) -> None:
+    """Delete a run with its checkpoints, metrics and evaluations."""
+    with user_errors(), _open_store(store) as st:
+        run = st.get_run(run_ref)
+        if not yes:
+            typer.confirm(
+                f"Delete run {run.id} ({run.name}) with its checkpoints, metrics and evaluations?", abort=True
+            )
+        st.delete_run(run.id)
+    console.print(f"deleted run {run.id} ({escape(run.name)})", highlight=False)
+
+
+if __name__ == "__main__":
+    app()

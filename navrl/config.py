@@ -85,6 +85,17 @@ def describe(cls: type, prefix: str = "") -> list[dict[str, Any]]:
     return rows
 
 
+def flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested settings as {dotted key: value}."""
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, Mapping):
+            out.update(flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
 def _type_name(tp: Any) -> str:
     if isinstance(tp, type):
         return tp.__name__
@@ -179,30 +190,39 @@ def parse_value(text: str) -> Any:
         return text
 
 
+def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
+    """``key=value`` strings as {dotted key: parsed value} (values as :func:`parse_value`)."""
+    pairs: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"override '{item}' is not of the form key=value")
+        pairs[key.strip()] = parse_value(text.strip())
+    return pairs
+
+
+def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
+    """Set ``data[a][b][c] = value`` for ``a.b.c``; unknown keys raise with a suggestion."""
+    node, parts = data, dotted.split(".")
+    for depth, part in enumerate(parts):
+        where = ".".join(parts[:depth]) + ("." if depth else "")
+        if not isinstance(node, dict) or part not in node:
+            raise _unknown_key(part, node if isinstance(node, dict) else (), where)
+        if depth == len(parts) - 1:
+            node[part] = value
+        else:
+            node = node[part]
+
+
 def apply_overrides(cfg: C, overrides: Mapping[str, Any] | Iterable[str]) -> C:
     """A copy of ``cfg`` with dotted-key overrides applied and validated.
 
     ``overrides`` is a mapping ``{"lidar.n_beams": 24}`` or ``key=value`` strings.
     """
-    if not isinstance(overrides, Mapping):
-        pairs = {}
-        for item in overrides:
-            key, sep, text = item.partition("=")
-            if not sep or not key.strip():
-                raise ConfigError(f"override '{item}' is not of the form key=value")
-            pairs[key.strip()] = parse_value(text.strip())
-        overrides = pairs
+    pairs = overrides if isinstance(overrides, Mapping) else parse_overrides(overrides)
     data = to_dict(cfg)
-    for dotted, value in overrides.items():
-        node, parts = data, dotted.split(".")
-        for depth, part in enumerate(parts):
-            where = ".".join(parts[:depth]) + ("." if depth else "")
-            if not isinstance(node, dict) or part not in node:
-                raise _unknown_key(part, node if isinstance(node, dict) else (), where)
-            if depth == len(parts) - 1:
-                node[part] = value
-            else:
-                node = node[part]
+    for dotted, value in pairs.items():
+        _set_dotted(data, dotted, value)
     return from_dict(type(cfg), data)
 
 
@@ -670,3 +690,146 @@ class TD3Config:
             "replay.enabled",
             "TD3 learns off-policy from replay only (set replay.enabled=true)",
         )
+
+
+# ---------------------------------------------------------------------------------------
+# A training run
+# ---------------------------------------------------------------------------------------
+
+MAX_RUN_SEED = 99_999
+"""Run seeds are 0..99,999: training env seeds (seed · 10,000 + robot) stay below every eval seed."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How long to train and how often to evaluate, checkpoint and log."""
+
+    steps: int = 100_000
+    """Env steps to train for, all robots together (navrl resume --steps extends it)."""
+    envs: int = 1
+    """Robots trained side by side in one world (VecNavEnv); actions are chosen in one batch."""
+    seed: int = 0
+    """Run seed (0..99,999): network init, exploration, replay sampling and training episodes."""
+    eval_every: int = 5_000
+    """Env steps between evaluations."""
+    eval_episodes: int = 10
+    """Episodes per periodic evaluation (fixed seeds, deterministic policy)."""
+    checkpoint_every: int = 10_000
+    """Env steps between resumable checkpoints; a kill -9 loses at most this many."""
+    keep_checkpoints: int = 2
+    """Resumable periodic checkpoints kept; older ones keep only their weights."""
+    log_every: int = 1_000
+    """Env steps per row of training metrics (episode returns, outcomes, losses, SPS)."""
+    torch_threads: int = 1
+    """Threads torch uses (1 is fastest on 2 cores: the other runs the lidar rays)."""
+
+    def __post_init__(self) -> None:
+        for name in (
+            "steps",
+            "envs",
+            "eval_every",
+            "eval_episodes",
+            "checkpoint_every",
+            "log_every",
+            "torch_threads",
+        ):
+            require(getattr(self, name) > 0, name, f"must be > 0, got {getattr(self, name)}")
+        require(0 <= self.seed <= MAX_RUN_SEED, "seed", f"must be in 0..{MAX_RUN_SEED:,}, got {self.seed}")
+        require(self.keep_checkpoints >= 1, "keep_checkpoints", f"must be >= 1, got {self.keep_checkpoints}")
+
+
+def _nav_dqn() -> DQNConfig:
+    """DQN settings for lidar navigation (the defaults of `navrl train --algo dqn`)."""
+    return DQNConfig(
+        lr=5e-4,
+        batch_size=128,
+        learning_starts=2_000,
+        train_freq=2,
+        target_update="soft",
+        tau=0.005,
+        epsilon=ScheduleConfig(kind="linear", start=1.0, end=0.05, decay_steps=40_000),
+        replay=ReplayConfig(capacity=200_000, n_step=3),
+    )
+
+
+def _nav_td3() -> TD3Config:
+    """TD3 settings for lidar navigation (the defaults of `navrl train --algo td3`)."""
+    return TD3Config(
+        batch_size=256,
+        learning_starts=5_000,
+        exploration_noise=ScheduleConfig(kind="linear", start=0.6, end=0.1, decay_steps=100_000),
+        replay=ReplayConfig(capacity=300_000),
+    )
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that defines a run: the algorithm, its settings, the simulator, the schedule."""
+
+    algo: str = "dqn"
+    """Learning algorithm: 'dqn' (discrete actions) or 'td3' (continuous actions)."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    """The simulated world, robot, lidar, task and reward."""
+    dqn: DQNConfig = field(default_factory=_nav_dqn)
+    """DQN settings (used when algo is 'dqn')."""
+    td3: TD3Config = field(default_factory=_nav_td3)
+    """TD3 settings (used when algo is 'td3')."""
+    train: TrainConfig = field(default_factory=TrainConfig)
+    """Length, seeds and the cadence of evaluation, checkpoints and logs."""
+
+    def __post_init__(self) -> None:
+        require(self.algo in ("dqn", "td3"), "algo", f"must be 'dqn' or 'td3', got {self.algo!r}")
+        needed = "discrete" if self.algo == "dqn" else "continuous"
+        require(
+            self.sim.action == needed,
+            "sim.action",
+            f"{self.algo} needs {needed} actions, got {self.sim.action!r} (set sim.action={needed})",
+        )
+
+
+def _deep_update(base: dict[str, Any], overlay: Mapping[str, Any]) -> dict[str, Any]:
+    for key, value in overlay.items():
+        if isinstance(value, Mapping) and isinstance(base.get(key), dict):
+            _deep_update(base[key], value)
+        else:
+            base[key] = value
+    return base
+
+
+def load_config_file(path: str) -> dict[str, Any]:
+    """The settings in a TOML config file (nested tables, e.g. ``[sim.lidar]``)."""
+    from pathlib import Path
+
+    from navrl.errors import NavrlError
+
+    p = Path(path)
+    if not p.is_file():
+        raise NavrlError(f"config file '{p}' does not exist")
+    try:
+        return tomllib.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise NavrlError(f"cannot read config file '{p}': {exc}") from None
+
+
+def build_run_config(
+    *,
+    file: str | None = None,
+    options: Mapping[str, Any] | None = None,
+    overrides: Iterable[str] = (),
+) -> RunConfig:
+    """defaults < config file < command-line options < ``--set key=value``.
+
+    ``options`` are dotted keys from named CLI options (``{"train.steps": 5000}``). The
+    action space follows the algorithm (td3: continuous, dqn: discrete) unless
+    ``sim.action`` is set explicitly.
+    """
+    data = to_dict(RunConfig())
+    from_file = load_config_file(file) if file is not None else {}
+    _deep_update(data, from_file)
+    pairs = {**(options or {}), **parse_overrides(overrides)}
+    for dotted, value in pairs.items():
+        _set_dotted(data, dotted, value)
+    explicit_action = "action" in from_file.get("sim", {}) or "sim.action" in pairs
+    if not explicit_action:
+        data["sim"]["action"] = "continuous" if data.get("algo") == "td3" else "discrete"
+    return from_dict(RunConfig, data)

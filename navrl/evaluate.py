@@ -56,7 +56,10 @@ def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, flo
     denom = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    # At 0 and n the bound is exactly 0 or 1; the formula leaves rounding residue there.
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)
+    hi = 1.0 if successes == n else min(1.0, centre + half)
+    return (lo, hi)
 
 
 @dataclass(frozen=True)
@@ -187,3 +190,54 @@ def evaluate_policy(
         deterministic=deterministic,
         episodes=[results[k] for k in range(episodes)],
     )
+
+
+def evaluate_checkpoint(
+    store,
+    run_ref: int | str,
+    *,
+    which: str = "best",
+    world: str | None = None,
+    episodes: int = 200,
+    seed: int = 0,
+    stochastic: bool = False,
+):
+    """Evaluate a stored checkpoint's policy and store the evaluation; returns (result, checkpoint).
+
+    ``which`` is ``best``, ``last`` or a step. ``world`` evaluates in another world than the
+    run's (transfer). ``stochastic`` keeps the exploration the run had at that step.
+    """
+    from navrl.checkpoints import load_policy_weights, make_learner
+    from navrl.config import RunConfig, apply_overrides, from_dict
+    from navrl.errors import NavrlError
+    from navrl.sim.env import NavSim
+
+    run = store.get_run(run_ref)
+    cfg = from_dict(RunConfig, run.config)
+    if world is not None:
+        cfg = apply_overrides(cfg, {"sim.world": world})
+    step = int(which) if which.isdigit() else which
+    if step not in ("best", "last") and not isinstance(step, int):
+        raise NavrlError(f"--checkpoint must be best, last or a step number, got '{which}'")
+    checkpoint = store.find_checkpoint(run.id, step)
+    if checkpoint.weights is None:
+        raise NavrlError(f"checkpoint at step {checkpoint.step} of run {run.id} has no policy weights")
+    probe = NavSim(cfg.sim, 1)
+    try:
+        learner = make_learner(cfg, probe.observation_space, probe.actions.space)
+    finally:
+        probe.close()
+    load_policy_weights(learner, store.load_checkpoint(checkpoint, "weights"))
+    if stochastic:
+        learner.step = checkpoint.step  # the exploration schedule as it was at that step
+    result = evaluate_policy(
+        lambda obs: learner.act(obs, explore=stochastic),
+        cfg.sim,
+        episodes=episodes,
+        seed=eval_seed(seed),
+        deterministic=not stochastic,
+    )
+    store.add_evaluation(
+        run.id, step=checkpoint.step, checkpoint=checkpoint.id, episodes=result.episodes, **result.summary()
+    )
+    return result, checkpoint

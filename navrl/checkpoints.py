@@ -1,0 +1,82 @@
+"""What a checkpoint blob holds, and the learner a run's config builds.
+
+Blobs are ``torch.save`` archives of nested dicts of tensors and plain python values, so
+they load with ``torch.load(weights_only=True)`` and never unpickle code. A checkpoint has
+up to two parts (see :mod:`navrl.store`): the full training state (:mod:`navrl.train`) and
+the policy's weights, which is all that evaluation and export need.
+"""
+
+from __future__ import annotations
+
+import io
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from navrl.config import RunConfig
+from navrl.errors import NavrlError
+from navrl.learners import DQN, TD3
+
+Learner = DQN | TD3
+
+
+def make_learner(cfg: RunConfig, observation_space: gym.Space, action_space: gym.Space) -> Learner:
+    """The run's learner for these spaces, seeded from the run seed."""
+    if cfg.algo == "dqn":
+        return DQN(cfg.dqn, observation_space, action_space, seed=cfg.train.seed)
+    return TD3(cfg.td3, observation_space, action_space, seed=cfg.train.seed)
+
+
+def to_tensors(tree: Any) -> Any:
+    """numpy arrays → tensors, so that ``torch.load(weights_only=True)`` accepts the tree."""
+    if isinstance(tree, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(tree))
+    if isinstance(tree, dict):
+        return {k: to_tensors(v) for k, v in tree.items()}
+    if isinstance(tree, list | tuple):
+        return [to_tensors(v) for v in tree]
+    return tree
+
+
+def to_arrays(tree: Any) -> Any:
+    """The inverse of :func:`to_tensors`."""
+    if isinstance(tree, torch.Tensor):
+        return tree.numpy()
+    if isinstance(tree, dict):
+        return {k: to_arrays(v) for k, v in tree.items()}
+    if isinstance(tree, list):
+        return [to_arrays(v) for v in tree]
+    return tree
+
+
+def encode(tree: dict[str, Any]) -> bytes:
+    buffer = io.BytesIO()
+    torch.save(tree, buffer)
+    return buffer.getvalue()
+
+
+def decode(blob: bytes, what: str = "checkpoint") -> dict[str, Any]:
+    try:
+        return torch.load(io.BytesIO(blob), weights_only=True)
+    except Exception as exc:  # torch raises several types for a blob it cannot read
+        raise NavrlError(f"the {what} cannot be read: {exc}") from None
+
+
+def policy_weights(learner: Learner) -> bytes:
+    """The deployable part of a checkpoint: the policy network's weights."""
+    algo = "dqn" if isinstance(learner, DQN) else "td3"
+    return encode({"format": "navrl-policy-1", "algo": algo, "policy": learner.policy.state_dict()})
+
+
+def load_policy_weights(learner: Learner, blob: bytes) -> None:
+    """Put the weights saved by :func:`policy_weights` into ``learner``'s policy network."""
+    data = decode(blob, "policy weights")
+    algo = "dqn" if isinstance(learner, DQN) else "td3"
+    if data.get("format") != "navrl-policy-1" or data.get("algo") != algo:
+        raise NavrlError(f"the checkpoint holds no {algo} policy weights")
+    try:
+        learner.policy.load_state_dict(data["policy"])
+    except RuntimeError as exc:  # shapes that do not match the run's config
+        raise NavrlError(f"the checkpoint's policy does not fit the run's network: {exc}") from None

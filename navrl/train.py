@@ -1,0 +1,427 @@
+"""The training loop: collect → update → evaluate → checkpoint → log, resumable bit for bit.
+
+A run's training is a pure function of its config and seed: :func:`train` started from a
+checkpoint continues exactly as the uninterrupted run would have — same weights, same
+metrics, same evaluations — because the checkpoint holds the learner's full state (weights,
+targets, optimizers, replay, n-step buffers, generators, counters), the simulator's full
+state (poses, layouts, generators), the loop's counters and metric windows, and the
+process-wide generators. Only wall-clock metrics (``time/*``) differ between runs.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from navrl.checkpoints import Learner, decode, encode, make_learner, policy_weights, to_arrays, to_tensors
+from navrl.config import RunConfig, from_dict
+from navrl.errors import NavrlError
+from navrl.evaluate import EvalResult, eval_seed, evaluate_policy, train_seed
+from navrl.learners.state import global_rng_state, set_global_rng_state
+from navrl.sim.env import VecNavEnv
+from navrl.store import Checkpoint, Run, Store
+
+INTERRUPTED_EXIT_CODE = 130
+"""Exit code of a run stopped by Ctrl-C or SIGTERM (128 + SIGINT), as shells expect."""
+
+
+def greedy_policy(learner: Learner) -> Callable[[np.ndarray], np.ndarray]:
+    """The deterministic policy evaluations use: argmax Q, or the actor's action."""
+    return lambda obs: learner.act(obs, explore=False)
+
+
+def config_of(run: Run) -> RunConfig:
+    return from_dict(RunConfig, run.config)
+
+
+# -- the loop's own state -----------------------------------------------------------------
+
+
+@dataclass
+class Window:
+    """Sums of what happened since the last metrics row (a window of log_every steps)."""
+
+    episodes: int = 0
+    returns: float = 0.0
+    lengths: float = 0.0
+    outcomes: dict[str, int] = field(default_factory=lambda: {"success": 0, "collision": 0, "timeout": 0})
+    updates: int = 0
+    diagnostics: dict[str, float] = field(default_factory=dict)
+
+    def add_diagnostics(self, diag: dict[str, float]) -> None:
+        if not diag:
+            return
+        self.updates += 1
+        for key, value in diag.items():
+            self.diagnostics[key] = self.diagnostics.get(key, 0.0) + value
+
+    def rows(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        if self.episodes:
+            out["train/episodes"] = float(self.episodes)
+            out["train/episode_return"] = self.returns / self.episodes
+            out["train/episode_length"] = self.lengths / self.episodes
+            for outcome, count in self.outcomes.items():
+                out[f"train/{outcome}_rate"] = count / self.episodes
+        for key, total in self.diagnostics.items():
+            out[f"learner/{key}"] = total / self.updates
+        return out
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "episodes": self.episodes,
+            "returns": self.returns,
+            "lengths": self.lengths,
+            "outcomes": dict(self.outcomes),
+            "updates": self.updates,
+            "diagnostics": dict(self.diagnostics),
+        }
+
+
+@dataclass
+class LoopState:
+    """Counters of the loop that are not the learner's or the env's."""
+
+    step: int = 0
+    episodes: int = 0
+    next_log: int = 0
+    next_eval: int = 0
+    next_checkpoint: int = 0
+    best: tuple[float, float] = (-math.inf, -math.inf)
+    """(success rate, mean return) of the best evaluation so far."""
+    last_eval_step: int = -1
+    last_success: float | None = None
+    window: Window = field(default_factory=Window)
+    episode_return_N: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    episode_length_N: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "step": self.step,
+            "episodes": self.episodes,
+            "next_log": self.next_log,
+            "next_eval": self.next_eval,
+            "next_checkpoint": self.next_checkpoint,
+            "best": list(self.best),
+            "last_eval_step": self.last_eval_step,
+            "last_success": self.last_success,
+            "window": self.window.state(),
+            "episode_return_N": self.episode_return_N.copy(),
+            "episode_length_N": self.episode_length_N.copy(),
+        }
+
+    @classmethod
+    def from_state(cls, s: dict[str, Any]) -> LoopState:
+        w = s["window"]
+        return cls(
+            step=int(s["step"]),
+            episodes=int(s["episodes"]),
+            next_log=int(s["next_log"]),
+            next_eval=int(s["next_eval"]),
+            next_checkpoint=int(s["next_checkpoint"]),
+            best=(float(s["best"][0]), float(s["best"][1])),
+            last_eval_step=int(s["last_eval_step"]),
+            last_success=s["last_success"],
+            window=Window(
+                episodes=int(w["episodes"]),
+                returns=float(w["returns"]),
+                lengths=float(w["lengths"]),
+                outcomes={k: int(v) for k, v in w["outcomes"].items()},
+                updates=int(w["updates"]),
+                diagnostics={k: float(v) for k, v in w["diagnostics"].items()},
+            ),
+            episode_return_N=np.asarray(s["episode_return_N"], dtype=np.float64),
+            episode_length_N=np.asarray(s["episode_length_N"], dtype=np.int64),
+        )
+
+
+# -- stopping -----------------------------------------------------------------------------
+
+
+class StopFlag:
+    """Set by SIGINT / SIGTERM while training: the loop checkpoints and stops at the next step."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+
+    def __bool__(self) -> bool:
+        return self.signal is not None
+
+
+@contextmanager
+def stop_on_signals() -> Iterator[StopFlag]:
+    """While inside, Ctrl-C and SIGTERM request a clean stop instead of killing the process.
+
+    A second Ctrl-C while the checkpoint is being written is ignored: the checkpoint is
+    one transaction, and the run is never left half-saved.
+    """
+    flag = StopFlag()
+
+    def handler(signum: int, _frame: Any) -> None:
+        flag.signal = signum
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield flag
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+# -- progress ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Progress:
+    """What the CLI shows while training."""
+
+    step: int
+    total: int
+    episodes: int
+    sps: float
+    last_success: float | None
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    run_id: int
+    status: str
+    step: int
+    evaluation: EvalResult | None
+    wall_s: float
+
+
+# -- the loop ---------------------------------------------------------------------------
+
+
+class Trainer:
+    """Trains one stored run from where its latest checkpoint left it (or from scratch)."""
+
+    def __init__(self, store: Store, run: Run, *, on_progress: Callable[[Progress], None] | None = None):
+        self.store = store
+        self.run = run
+        self.cfg = config_of(run)
+        self.on_progress = on_progress
+        torch.set_num_threads(self.cfg.train.torch_threads)
+        self.env = VecNavEnv(self.cfg.train.envs, self.cfg.sim)
+        self.learner = make_learner(self.cfg, self.env.single_observation_space, self.env.single_action_space)
+        self.loop = LoopState()
+        self.obs = np.zeros(0)
+        self._logger = store.metric_logger(run.id, flush_every=5000)
+
+    # -- state --------------------------------------------------------------------------
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "format": "navrl-train-1",
+            "learner": self.learner.state(),
+            "env": to_tensors(self.env.state()),
+            "loop": to_tensors(self.loop.state()),
+            "rng": global_rng_state(),
+        }
+
+    def load(self, checkpoint: Checkpoint) -> None:
+        state = decode(self.store.load_checkpoint(checkpoint, "state"), "training state")
+        if state.get("format") != "navrl-train-1":
+            raise NavrlError(f"checkpoint {checkpoint.id} is not a navrl training state")
+        self.learner.load_state(state["learner"])
+        self.obs = self.env.load_state(to_arrays(state["env"]))
+        self.loop = LoopState.from_state(to_arrays(state["loop"]))
+        set_global_rng_state(state["rng"])
+
+    def start_fresh(self) -> None:
+        cfg = self.cfg.train
+        self.obs, _ = self.env.reset(seed=train_seed(cfg.seed))
+        n = cfg.envs
+        self.loop = LoopState(
+            next_log=cfg.log_every,
+            next_eval=cfg.eval_every,
+            next_checkpoint=cfg.checkpoint_every,
+            episode_return_N=np.zeros(n),
+            episode_length_N=np.zeros(n, dtype=np.int64),
+        )
+
+    # -- pieces of the loop ---------------------------------------------------------------
+
+    def _collect(self) -> None:
+        """One env step of every robot, recorded in the learner and the episode counters."""
+        loop, learner = self.loop, self.learner
+        action = learner.act(self.obs, explore=True)
+        next_obs, reward, terminated, truncated, info = self.env.step(action)
+        done = terminated | truncated
+        final_obs = np.where(done[:, None], info["final_obs"], next_obs) if done.any() else next_obs
+        learner.observe(self.obs, action, reward, final_obs, terminated, truncated)
+        self.obs = next_obs
+        loop.step += len(reward)
+        loop.episode_return_N += reward
+        loop.episode_length_N += 1
+        for i in np.flatnonzero(done):
+            w = loop.window
+            w.episodes += 1
+            w.returns += float(loop.episode_return_N[i])
+            w.lengths += float(loop.episode_length_N[i])
+            w.outcomes[info["final_info"]["outcome"][i]] += 1
+            loop.episodes += 1
+            loop.episode_return_N[i] = 0.0
+            loop.episode_length_N[i] = 0
+        loop.window.add_diagnostics(learner.update())
+
+    def _log_window(self, started: tuple[float, int]) -> None:
+        loop = self.loop
+        rows = loop.window.rows()
+        wall, step0 = started
+        elapsed = time.perf_counter() - wall
+        rows["time/sps"] = (loop.step - step0) / elapsed if elapsed > 0 else 0.0
+        rows["time/wall_s"] = elapsed
+        self._logger.log(loop.step, rows)
+        loop.window = Window()
+
+    def _evaluate(self) -> EvalResult:
+        cfg = self.cfg.train
+        result = evaluate_policy(
+            greedy_policy(self.learner),
+            self.cfg.sim,
+            episodes=cfg.eval_episodes,
+            seed=eval_seed(cfg.seed),
+        )
+        loop = self.loop
+        loop.last_eval_step = loop.step
+        loop.last_success = result.rates["success"]
+        self._logger.log(
+            loop.step, {f"eval/{k}": float(v) for k, v in result.summary().items() if isinstance(v, float)}
+        )
+        self._logger.flush()
+        self.store.add_evaluation(self.run.id, step=loop.step, episodes=result.episodes, **result.summary())
+        score = (result.rates["success"], result.mean_return)
+        if score > loop.best:
+            loop.best = score
+            self.store.save_checkpoint(
+                self.run.id,
+                step=loop.step,
+                kind="best",
+                state=None,
+                weights=policy_weights(self.learner),
+                eval_metrics={"success_rate": score[0], "mean_return": score[1]},
+            )
+        return result
+
+    def _checkpoint(self, kind: str = "periodic") -> None:
+        self._logger.flush()
+        self.store.save_checkpoint(
+            self.run.id,
+            step=self.loop.step,
+            kind=kind,
+            state=encode(self.state()),
+            weights=policy_weights(self.learner),
+            keep_periodic=self.cfg.train.keep_checkpoints,
+        )
+        self.store.update_run(self.run.id, steps_done=self.loop.step)
+
+    # -- the loop ---------------------------------------------------------------------------
+
+    def train(self, stop: StopFlag | None = None) -> TrainResult:
+        """Train to the run's planned steps, or until ``stop`` is set (then checkpoint and stop)."""
+        cfg = self.cfg.train
+        total = self.run.steps_planned
+        loop = self.loop
+        started, first_step = time.perf_counter(), loop.step
+        window_start = (started, loop.step)
+        last_progress = 0.0
+        result: EvalResult | None = None
+        self.store.update_status(self.run.id, "running")
+        try:
+            while loop.step < total:
+                if stop:
+                    self._checkpoint()
+                    self.store.update_status(self.run.id, "interrupted", steps_done=loop.step)
+                    return TrainResult(
+                        self.run.id, "interrupted", loop.step, None, time.perf_counter() - started
+                    )
+                self._collect()
+                if loop.step >= loop.next_log:
+                    self._log_window(window_start)
+                    window_start = (time.perf_counter(), loop.step)
+                    loop.next_log += cfg.log_every
+                if loop.step >= loop.next_eval:
+                    result = self._evaluate()
+                    loop.next_eval += cfg.eval_every
+                if loop.step >= loop.next_checkpoint:
+                    self._checkpoint()
+                    loop.next_checkpoint += cfg.checkpoint_every
+                now = time.perf_counter()
+                if self.on_progress and now - last_progress > 0.25:
+                    last_progress = now
+                    self.on_progress(self._progress(total, (started, first_step)))
+            if loop.window.episodes or loop.window.updates:
+                self._log_window(window_start)
+            if loop.last_eval_step != loop.step:
+                result = self._evaluate()
+            self._checkpoint("final")
+            self.store.update_status(self.run.id, "finished", steps_done=loop.step)
+        except BaseException:
+            self._logger.flush()
+            raise
+        if self.on_progress:
+            self.on_progress(self._progress(total, (started, first_step)))
+        return TrainResult(self.run.id, "finished", loop.step, result, time.perf_counter() - started)
+
+    def _progress(self, total: int, window_start: tuple[float, int]) -> Progress:
+        wall, step0 = window_start
+        elapsed = time.perf_counter() - wall
+        sps = (self.loop.step - step0) / elapsed if elapsed > 0 else 0.0
+        return Progress(self.loop.step, total, self.loop.episodes, sps, self.loop.last_success)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def owner_alive(run: Run) -> bool:
+    """True when the process recorded as training ``run`` still runs on this host."""
+    import socket
+
+    if run.pid is None or run.host != socket.gethostname():
+        return False
+    try:
+        os.kill(run.pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it exists, owned by someone else
+        return True
+    return run.pid != os.getpid()
+
+
+def prepare(store: Store, run: Run, *, resume: bool) -> Trainer:
+    """A Trainer positioned where ``run`` should continue; refuses runs that cannot train."""
+    if run.status == "running" and owner_alive(run):
+        raise NavrlError(
+            f"run {run.id} ({run.name}) is being trained by process {run.pid} on {run.host}; "
+            "stop it first (Ctrl-C), or wait"
+        )
+    if run.status == "finished" and run.steps_done >= run.steps_planned:
+        raise NavrlError(
+            f"run {run.id} ({run.name}) finished at {run.steps_done:,} steps; "
+            f"pass --steps N (more than {run.steps_done:,}) to train it further"
+        )
+    checkpoint = store.latest_checkpoint(run.id)
+    if not resume and run.status != "created":
+        raise NavrlError(
+            f"run {run.id} ({run.name}) has already trained ({run.status}); use `navrl resume {run.id}`"
+        )
+    trainer = Trainer(store, run)
+    if checkpoint is None:
+        if run.steps_done:
+            store.rewind(run.id, 0)
+        trainer.start_fresh()
+    else:
+        store.rewind(run.id, checkpoint.step)
+        trainer.load(checkpoint)
+    return trainer

@@ -1,0 +1,360 @@
+"""Train, resume, evaluate and inspect runs through the CLI (CliRunner and real processes)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from navrl.checkpoints import decode
+from navrl.cli import app
+from navrl.store import Store
+
+runner = CliRunner()
+REPO = Path(__file__).resolve().parents[1]
+
+FAST = """
+[train]
+eval_every = 1000
+eval_episodes = 3
+checkpoint_every = 1000
+log_every = 500
+
+[dqn]
+learning_starts = 500
+batch_size = 32
+[dqn.network]
+hidden_sizes = [64, 64]
+
+[td3]
+learning_starts = 500
+batch_size = 32
+[td3.actor]
+hidden_sizes = [64, 64]
+[td3.critic]
+hidden_sizes = [64, 64]
+"""
+
+
+@pytest.fixture
+def fast(tmp_path: Path) -> Path:
+    path = tmp_path / "fast.toml"
+    path.write_text(FAST)
+    return path
+
+
+def cli(*args: str) -> tuple[int, str]:
+    result = runner.invoke(app, list(args))
+    return result.exit_code, result.output
+
+
+def store_at(tmp_path: Path) -> str:
+    return str(tmp_path / "runs.db")
+
+
+def metric_stream(store: Store, run: int) -> dict[str, list[tuple[int, float]]]:
+    """Every metric but wall-clock ones, as (step, value) lists."""
+    out = {}
+    for key in store.metric_keys(run):
+        if key.startswith("time/"):
+            continue
+        series = store.metric_history(run, key)
+        out[key] = list(zip(series.steps, series.values, strict=True))
+    return out
+
+
+def evaluations(store: Store, run: int) -> list[tuple]:
+    return [
+        (e.step, e.success_rate, e.collision_rate, e.timeout_rate, e.mean_return, e.mean_steps, e.spl)
+        for e in store.list_evaluations(run)
+    ]
+
+
+def final_policy(store: Store, run: int) -> dict[str, torch.Tensor]:
+    ckpt = store.find_checkpoint(run, "last")
+    return decode(store.load_checkpoint(ckpt, "weights"))["policy"]
+
+
+def test_train_creates_and_trains_a_run(tmp_path: Path, fast: Path) -> None:
+    db = store_at(tmp_path)
+    code, out = cli(
+        "train", "--steps", "2000", "--seed", "3", "--config", str(fast), "--store", db, "--name", "first"
+    )
+    assert code == 0, out
+    assert out.splitlines()[0].startswith("run 1 (first): dqn in boxes, 2,000 steps, seed 3")
+    assert "success rate" in out
+    with Store.open(db) as st:
+        run = st.get_run("first")
+        assert run.status == "finished" and run.steps_done == 2000
+        assert [e.step for e in st.list_evaluations(run.id)] == [1000, 2000]
+        assert st.find_checkpoint(run.id, "last").kind == "final"
+        assert st.best_checkpoint(run.id) is not None
+        keys = st.metric_keys(run.id)
+        for key in (
+            "train/episode_return",
+            "train/success_rate",
+            "learner/loss",
+            "learner/q_mean",
+            "learner/epsilon",
+            "eval/success_rate",
+            "time/sps",
+        ):
+            assert key in keys
+
+
+def test_create_then_train_the_created_run(tmp_path: Path, fast: Path) -> None:
+    db = store_at(tmp_path)
+    code, out = cli(
+        "create",
+        "--algo",
+        "td3",
+        "--world",
+        "pillars",
+        "--steps",
+        "800",
+        "--config",
+        str(fast),
+        "--store",
+        db,
+        "--json",
+    )
+    assert code == 0, out
+    created = json.loads(out)
+    assert created["status"] == "created"
+    code, out = cli("train", str(created["id"]), "--store", db, "--json")
+    assert code == 0, out
+    data = json.loads(out)
+    assert data["status"] == "finished" and data["evaluation"]["episodes"] == 3
+    with Store.open(db) as st:
+        run = st.get_run(created["id"])
+        assert run.config["sim"]["action"] == "continuous" and run.world == "pillars"
+
+
+@pytest.mark.parametrize("algo", ["dqn", "td3"])
+def test_a_run_split_by_resume_equals_the_uninterrupted_run(tmp_path: Path, fast: Path, algo: str) -> None:
+    db = store_at(tmp_path)
+    common = [
+        "--algo",
+        algo,
+        "--seed",
+        "7",
+        "--config",
+        str(fast),
+        "--store",
+        db,
+        "--envs",
+        "2",
+        "--set",
+        "dqn.replay.prioritized.enabled=true",
+        "--set",
+        "dqn.replay.n_step=3",
+    ]
+    assert cli("train", "--steps", "3000", "--name", "straight", *common)[0] == 0
+    assert cli("train", "--steps", "2000", "--name", "split", *common)[0] == 0
+    code, out = cli("resume", "split", "--steps", "3000", "--store", db)
+    assert code == 0, out
+    with Store.open(db) as st:
+        a, b = st.get_run("straight").id, st.get_run("split").id
+        wa, wb = final_policy(st, a), final_policy(st, b)
+        assert wa.keys() == wb.keys()
+        for k in wa:
+            assert torch.equal(wa[k], wb[k]), k
+        assert metric_stream(st, a) == metric_stream(st, b)
+        assert evaluations(st, a) == evaluations(st, b)
+
+
+def test_eval_stores_an_evaluation_and_allows_transfer(tmp_path: Path, fast: Path) -> None:
+    db = store_at(tmp_path)
+    assert cli("train", "--steps", "1000", "--config", str(fast), "--store", db)[0] == 0
+    code, out = cli(
+        "eval",
+        "1",
+        "--episodes",
+        "6",
+        "--world",
+        "warehouse",
+        "--checkpoint",
+        "last",
+        "--store",
+        db,
+        "--json",
+    )
+    assert code == 0, out
+    data = json.loads(out)
+    assert data["world"] == "warehouse" and data["episodes"] == 6 and data["checkpoint_step"] == 1000
+    assert 0 <= data["ci95"]["success_rate"][0] <= data["success_rate"] <= data["ci95"]["success_rate"][1]
+    code, out = cli("eval", "1", "--episodes", "4", "--stochastic", "--store", db)
+    assert code == 0 and "stochastic policy" in out
+    with Store.open(db) as st:
+        evs = st.list_evaluations(1)
+        assert {e.world for e in evs} == {"boxes", "warehouse"} and not evs[-1].deterministic
+
+
+def test_runs_list_show_delete(tmp_path: Path, fast: Path) -> None:
+    db = store_at(tmp_path)
+    assert cli("train", "--steps", "1000", "--config", str(fast), "--store", db, "--name", "keep")[0] == 0
+    assert cli("create", "--algo", "td3", "--store", db, "--name", "gone")[0] == 0
+    code, out = cli("runs", "list", "--store", db, "--json")
+    rows = json.loads(out)
+    assert [r["name"] for r in rows] == ["keep", "gone"] and rows[1]["status"] == "created"
+    code, out = cli("runs", "list", "--status", "finished", "--store", db)
+    assert "keep" in out and "gone" not in out
+    code, out = cli("runs", "show", "keep", "--store", db)
+    assert code == 0 and "checkpoints" in out and "last evaluation" in out and "train.steps" in out
+    data = json.loads(cli("runs", "show", "keep", "--store", db, "--json")[1])
+    assert data["config"]["train"]["steps"] == 1000 and data["checkpoints"]
+    result = runner.invoke(app, ["runs", "delete", "gone", "--store", db], input="n\n")
+    assert result.exit_code == 1
+    assert cli("runs", "delete", "gone", "--store", db, "--yes")[0] == 0
+    assert [r["name"] for r in json.loads(cli("runs", "list", "--store", db, "--json")[1])] == ["keep"]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["resume", "42"], "no run '42'"),
+        (["resume", "nobody"], "nobody"),
+        (["eval", "7"], "no run '7'"),
+        (["runs", "show", "nobody"], "nobody"),
+        (["train", "--set", "dqn.learnig_starts=1"], "did you mean 'dqn.learning_starts'"),
+        (["train", "--set", "train.steps=many"], "train.steps: expected an integer"),
+        (["train", "--set", "train.eval_every=0"], "train.eval_every"),
+        (["train", "--config", "missing.toml"], "config file 'missing.toml' does not exist"),
+        (["train", "--world", "moon"], "unknown world 'moon'"),
+        (["train", "--algo", "ppo"], "algo"),
+        (["train", "--algo", "td3", "--set", "sim.action=discrete"], "td3 needs continuous"),
+        (["create", "--seed", "100000"], "train.seed"),
+    ],
+)
+def test_bad_input_is_one_line_and_changes_nothing(tmp_path: Path, args: list[str], message: str) -> None:
+    db = store_at(tmp_path)
+    before = json.loads(cli("runs", "list", "--store", db, "--json")[1])
+    code, out = cli(*args, "--store", db)
+    assert code == 1, out
+    assert message in out and "Traceback" not in out
+    assert len(out.strip().splitlines()) == 1
+    assert json.loads(cli("runs", "list", "--store", db, "--json")[1]) == before
+
+
+def test_finished_runs_and_runs_without_checkpoints_are_refused_clearly(tmp_path: Path, fast: Path) -> None:
+    db = store_at(tmp_path)
+    assert cli("train", "--steps", "1000", "--config", str(fast), "--store", db)[0] == 0
+    code, out = cli("resume", "1", "--store", db)
+    assert code == 1 and "pass --steps" in out
+    code, out = cli("resume", "1", "--steps", "500", "--store", db)
+    assert code == 1 and "--steps must be more" in out
+    assert cli("create", "--store", db)[0] == 0
+    code, out = cli("eval", "2", "--store", db)
+    assert code == 1 and "checkpoint" in out and "Traceback" not in out
+    code, out = cli("resume", "2", "--store", db)
+    assert code == 1 and "navrl train 2" in out
+
+
+def test_an_unopenable_store_is_one_line(tmp_path: Path) -> None:
+    code, out = cli("runs", "list", "--store", str(tmp_path / "no" / "such" / "dir" / "x.db"))
+    assert code == 1 and "Traceback" not in out
+    code, out = cli("runs", "list", "--store", "postgresql://nobody@127.0.0.1:1/none")
+    assert code == 1 and "Traceback" not in out
+
+
+# -- real processes: Ctrl-C and kill -9 -------------------------------------------------
+
+
+def _spawn_training(db: str, fast: Path, *extra: str) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "navrl.cli",
+            "train",
+            "--steps",
+            "1000000",
+            "--config",
+            str(fast),
+            "--store",
+            db,
+            "--json",
+            *extra,
+        ],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _wait_for(predicate, proc: subprocess.Popen, timeout_s: float = 120.0) -> None:
+    """Poll the store until predicate() holds; fail if the child dies or time runs out."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise AssertionError(f"training exited early: {proc.communicate()}")
+        try:
+            if predicate():
+                return
+        except Exception:  # the store may not exist yet
+            pass
+        time.sleep(0.2)
+    proc.kill()
+    raise AssertionError("timed out waiting for training")
+
+
+def _checkpoints(db: str) -> int:
+    with Store.open(db) as st:
+        return len([c for c in st.list_checkpoints(1) if c.resumable])
+
+
+def test_ctrl_c_checkpoints_marks_interrupted_and_resume_continues(tmp_path: Path, fast: Path) -> None:
+    db = store_at(tmp_path)
+    proc = _spawn_training(db, fast, "--set", "train.checkpoint_every=100000")
+    _wait_for(lambda: Store.open(db).get_run(1).steps_done >= 0 and _metric_rows(db) > 0, proc)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "navrl resume 1" in err
+    with Store.open(db) as st:
+        run = st.get_run(1)
+        assert run.status == "interrupted"
+        ckpt = st.latest_checkpoint(1)
+        assert ckpt is not None and ckpt.step == run.steps_done > 0
+        stopped = run.steps_done
+    code, out = cli("resume", "1", "--steps", str(stopped + 500), "--store", db)
+    assert code == 0, out
+    with Store.open(db) as st:
+        assert st.get_run(1).status == "finished" and st.get_run(1).steps_done == stopped + 500
+
+
+def _metric_rows(db: str) -> int:
+    with Store.open(db) as st:
+        return len(st.metric_keys(1))
+
+
+def test_kill_9_leaves_a_running_run_that_resume_continues(tmp_path: Path, fast: Path) -> None:
+    db = store_at(tmp_path)
+    proc = _spawn_training(db, fast)
+    _wait_for(lambda: _checkpoints(db) >= 1, proc)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=60)
+    with Store.open(db) as st:
+        run = st.get_run(1)
+        assert run.status == "running"  # the owner died without a word
+        last = st.latest_checkpoint(1)
+        assert last is not None
+    code, out = cli("resume", "1", "--steps", str(last.step + 1000), "--store", db)
+    assert code == 0, out
+    with Store.open(db) as st:
+        run = st.get_run(1)
+        assert run.status == "finished" and run.steps_done == last.step + 1000
+        # the metrics the dead process logged after its last checkpoint were replaced, not duplicated
+        steps = st.metric_history(1, "train/episode_return").steps
+        assert list(steps) == sorted(set(steps))
