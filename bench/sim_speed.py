@@ -4,9 +4,10 @@
     python bench/sim_speed.py --quick    # fewer steps, for a smoke test
 
 Rows: NavEnv (one robot, one pybullet client); VecNavEnv with N robots in one world and one
-batched ray call per step; and the naive reference, N separate NavEnv clients stepped in
-turn. Each cell is the median of ``--repeats`` timed runs after a warm-up, in robot-steps/s.
-Episodes reset as they end (inside the timing), as in training.
+batched ray call per step (pybullet tracing it on one thread, the default, or two); and the
+naive reference, N separate NavEnv clients stepped in turn. Run it on an idle machine:
+ray threads wait for a free core. Each cell is the median of ``--repeats`` timed runs after
+a warm-up, in robot-steps/s. Episodes reset as they end (inside the timing), as in training.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from navrl.sim import NavEnv, VecNavEnv
 
 
 def time_nav_env(beams: int, steps: int, seed: int) -> float:
-    env = NavEnv(world="boxes", overrides={"lidar.n_beams": beams})
+    env = NavEnv(world="boxes", overrides={"lidar.n_beams": beams, "ray_threads": 1})
     actions = np.random.default_rng(seed).integers(0, env.action_space.n, size=steps)
     env.reset(seed=seed)
     start = time.perf_counter()
@@ -37,8 +38,8 @@ def time_nav_env(beams: int, steps: int, seed: int) -> float:
     return steps / elapsed
 
 
-def time_vec_env(n: int, beams: int, steps: int, seed: int) -> float:
-    env = VecNavEnv(n, world="boxes", overrides={"lidar.n_beams": beams})
+def time_vec_env(n: int, beams: int, steps: int, seed: int, threads: int = 1) -> float:
+    env = VecNavEnv(n, world="boxes", overrides={"lidar.n_beams": beams, "ray_threads": threads})
     rounds = max(1, steps // n)
     actions = np.random.default_rng(seed).integers(0, env.single_action_space.n, size=(rounds, n))
     env.reset(seed=seed)
@@ -51,7 +52,7 @@ def time_vec_env(n: int, beams: int, steps: int, seed: int) -> float:
 
 
 def time_separate_clients(n: int, beams: int, steps: int, seed: int) -> float:
-    envs = [NavEnv(world="boxes", overrides={"lidar.n_beams": beams}) for _ in range(n)]
+    envs = [NavEnv(world="boxes", overrides={"lidar.n_beams": beams, "ray_threads": 1}) for _ in range(n)]
     rounds = max(1, steps // n)
     actions = np.random.default_rng(seed).integers(0, envs[0].action_space.n, size=(rounds, n))
     for i, env in enumerate(envs):
@@ -87,7 +88,9 @@ def main() -> None:
     rows = [
         ("NavEnv (1 robot)", lambda b, s, seed: time_nav_env(b, s, seed)),
         ("VecNavEnv N=16", lambda b, s, seed: time_vec_env(16, b, s, seed)),
+        ("VecNavEnv N=16, 2 ray threads", lambda b, s, seed: time_vec_env(16, b, s, seed, threads=2)),
         ("VecNavEnv N=64", lambda b, s, seed: time_vec_env(64, b, s, seed)),
+        ("VecNavEnv N=64, 2 ray threads", lambda b, s, seed: time_vec_env(64, b, s, seed, threads=2)),
         ("16 separate NavEnv clients (naive)", lambda b, s, seed: time_separate_clients(16, b, s, seed)),
     ]
     beams = (24, 36)

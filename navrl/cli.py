@@ -137,10 +137,10 @@ def worlds_show(
 
 @config_app.command("keys")
 def config_keys(as_json: JsonOpt = False) -> None:
-    """List every simulator setting (the keys of --set) with its default and meaning."""
-    from navrl.config import SimConfig, describe
+    """List every setting (the keys of --set) with its default and meaning."""
+    from navrl.config import RunConfig, describe
 
-    rows = describe(SimConfig)
+    rows = describe(RunConfig)
     if as_json:
         print_json(rows)
         return
@@ -161,7 +161,9 @@ def rollout(
     action: Annotated[str, typer.Option(help="Action space: discrete or continuous.")] = "discrete",
     overrides: Annotated[
         list[str] | None,
-        typer.Option("--set", help="Override a simulator setting, e.g. --set lidar.n_beams=24 (repeatable)."),
+        typer.Option(
+            "--set", help="Override a simulator setting, e.g. --set sim.lidar.n_beams=24 (repeatable)."
+        ),
     ] = None,
     as_json: JsonOpt = False,
 ) -> None:
@@ -526,6 +528,13 @@ def eval_cmd(
     _print_evaluation(ev, title=f"run {ckpt.run_id}, checkpoint at {ckpt.step:,} steps ({ckpt.kind})")
 
 
+def _owner_gone(run) -> bool:
+    """A `running` run whose process is gone (kill -9, a crash): resume continues it."""
+    from navrl.train import owner_alive
+
+    return run.status == "running" and not owner_alive(run)
+
+
 def _run_row(run) -> dict:
     return {
         "id": run.id,
@@ -533,6 +542,7 @@ def _run_row(run) -> dict:
         "algo": run.algo,
         "world": run.world,
         "status": run.status,
+        "owner_gone": _owner_gone(run),
         "seed": run.seed,
         "steps_done": run.steps_done,
         "steps_planned": run.steps_planned,
@@ -568,7 +578,7 @@ def runs_list(
             row["name"],
             row["algo"],
             row["world"],
-            row["status"],
+            row["status"] + (" (owner gone)" if row["owner_gone"] else ""),
             str(row["seed"]),
             f"{row['steps_done']:,}/{row['steps_planned']:,}",
             success,

@@ -398,8 +398,9 @@ class SimConfig:
     """Start, goal and episode limits."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """The reward."""
-    ray_threads: int = 0
-    """Threads pybullet uses for one batch of lidar rays (0: all cores, 1: none)."""
+    ray_threads: int = 1
+    """Threads pybullet uses per batch of lidar rays (0: all cores). More than 1 helps only big
+    VecNavEnv batches on an idle machine; on a busy one (parallel seeds) threads wait for cores."""
 
     def __post_init__(self) -> None:
         require(
@@ -566,11 +567,11 @@ class DQNConfig:
     batch_size: int = 32
     """Transitions per gradient step (ignored without replay: all new transitions form the batch)."""
     learning_starts: int = 1000
-    """Env steps (all envs together) collected before the first gradient step."""
+    """Env steps (all envs together) collected before training starts."""
     train_freq: int = 4
-    """Env steps (all envs together) between training rounds."""
+    """Env steps (all envs together) between training rounds, the first train_freq past learning_starts."""
     gradient_steps: int = 1
-    """Gradient steps per training round."""
+    """Gradient steps per training round (without replay: on the transitions since the last round)."""
     double: bool = True
     """Double Q-learning: the online net picks the next action, the target net values it."""
     dueling: bool = False
@@ -638,9 +639,9 @@ class TD3Config:
     batch_size: int = 100
     """Transitions per gradient step."""
     learning_starts: int = 10_000
-    """Env steps (all envs together) of uniform random actions before the first gradient step."""
+    """Env steps (all envs together) of uniformly random actions before training starts."""
     train_freq: int = 1
-    """Env steps (all envs together) between training rounds."""
+    """Env steps (all envs together) between training rounds, the first train_freq past learning_starts."""
     gradient_steps: int = 1
     """Gradient steps (critic updates) per training round."""
     tau: float = 0.005

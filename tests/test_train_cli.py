@@ -350,6 +350,7 @@ def test_kill_9_leaves_a_running_run_that_resume_continues(tmp_path: Path, fast:
         assert run.status == "running"  # the owner died without a word
         last = st.latest_checkpoint(1)
         assert last is not None
+    assert json.loads(cli("runs", "list", "--store", db, "--json")[1])[0]["owner_gone"] is True
     code, out = cli("resume", "1", "--steps", str(last.step + 1000), "--store", db)
     assert code == 0, out
     with Store.open(db) as st:

@@ -16,7 +16,9 @@ def random_rollout(
     *, world: str, action: str, episodes: int, seed: int, overrides: Sequence[str] = ()
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes (episode k seeded with seed + k) with random actions."""
-    env = NavEnv(world=world, action=action, overrides=list(overrides))
+    # Keys may be written as in `navrl train --set` (sim.lidar.n_beams) or bare (lidar.n_beams).
+    bare = [item.removeprefix("sim.") for item in overrides]
+    env = NavEnv(world=world, action=action, overrides=bare)
     rows, steps_total = [], 0
     start = time.perf_counter()
     try:
