@@ -506,7 +506,7 @@ def eval_cmd(
     world: Annotated[str | None, typer.Option(help="Evaluate in another world (transfer).")] = None,
     episodes: Annotated[int, typer.Option(min=1, help="Episodes (fixed seeds).")] = 200,
     seed: Annotated[
-        int, typer.Option(min=0, help="Evaluation seed: episode k uses env seed 10^9 + seed + k.")
+        int, typer.Option(min=0, max=10**8, help="Evaluation seed: episode k uses env seed 10^9 + seed + k.")
     ] = 0,
     stochastic: Annotated[
         bool, typer.Option("--stochastic", help="Keep exploring (ε or noise) while evaluating.")

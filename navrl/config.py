@@ -714,7 +714,7 @@ class TrainConfig:
     eval_every: int = 5_000
     """Env steps between evaluations."""
     eval_episodes: int = 10
-    """Episodes per periodic evaluation (fixed seeds, deterministic policy)."""
+    """Episodes per periodic evaluation (fixed validation seeds, deterministic policy; at most 1,000)."""
     checkpoint_every: int = 10_000
     """Env steps between resumable checkpoints; a kill -9 loses at most this many."""
     keep_checkpoints: int = 2
@@ -736,6 +736,9 @@ class TrainConfig:
         ):
             require(getattr(self, name) > 0, name, f"must be > 0, got {getattr(self, name)}")
         require(0 <= self.seed <= MAX_RUN_SEED, "seed", f"must be in 0..{MAX_RUN_SEED:,}, got {self.seed}")
+        require(
+            self.eval_episodes <= 1000, "eval_episodes", f"must be at most 1,000, got {self.eval_episodes}"
+        )
         require(self.keep_checkpoints >= 1, "keep_checkpoints", f"must be >= 1, got {self.keep_checkpoints}")
 
 

@@ -1,11 +1,13 @@
 """The evaluation protocol: a policy on fixed, seeded episodes, and the numbers it earns.
 
 Episode k of an evaluation with eval seed ``s`` is the episode a fresh robot generator
-seeded with ``s + k`` draws: its layout, start, goal and sensor noise. Evaluation seeds start
-at :data:`EVAL_SEED_OFFSET`, far from every training seed (training robot ``i`` of a run
-with seed ``r`` is seeded ``r · TRAIN_SEEDS_PER_RUN + i``), so no evaluation episode is a
-training episode. Episodes run in parallel on a VecNavEnv-style NavSim; which tile runs
-which episode is fixed by the schedule, so an evaluation is reproducible bit for bit.
+seeded with ``s + k`` draws: its layout, start, goal and sensor noise. Three disjoint seed
+ranges keep the episodes apart: training robot ``i`` of a run with seed ``r`` is seeded
+``r · TRAIN_SEEDS_PER_RUN + i`` (below 10⁹); `navrl eval --seed e` uses ``10⁹ + e + k``
+(the test episodes); the periodic evaluations during training, which pick the best
+checkpoint, use ``2·10⁹ + r · 1000 + k`` (validation episodes). Episodes run in parallel on
+a VecNavEnv-style NavSim; which tile runs which episode is fixed by the schedule, so an
+evaluation is reproducible bit for bit.
 """
 
 from __future__ import annotations
@@ -24,7 +26,11 @@ from navrl.sim.task import OUTCOMES
 from navrl.store import EpisodeResult
 
 EVAL_SEED_OFFSET = 1_000_000_000
-"""Evaluation seeds are offset by this from the user's --seed."""
+"""Evaluation seeds (`navrl eval --seed s`: s + this) are offset by this from the user's --seed."""
+VALIDATION_SEED_OFFSET = 2_000_000_000
+"""Periodic evaluations during training use seeds from here (validation episodes), so the
+checkpoint chosen as best was never picked on the episodes `navrl eval` reports."""
+VALIDATION_SEEDS_PER_RUN = 1_000
 TRAIN_SEEDS_PER_RUN = 10_000
 """Training robot i of a run seeded r uses env seed r * TRAIN_SEEDS_PER_RUN + i."""
 MAX_RUN_SEED = EVAL_SEED_OFFSET // TRAIN_SEEDS_PER_RUN - 1
@@ -41,6 +47,11 @@ Policy = Callable[[np.ndarray], np.ndarray]
 def eval_seed(seed: int) -> int:
     """The first env seed of an evaluation requested with ``--seed seed``."""
     return EVAL_SEED_OFFSET + seed
+
+
+def validation_seed(seed: int) -> int:
+    """The first env seed of the periodic evaluations of a run with ``seed``."""
+    return VALIDATION_SEED_OFFSET + seed * VALIDATION_SEEDS_PER_RUN
 
 
 def train_seed(seed: int) -> int:

@@ -25,7 +25,7 @@ import torch
 from navrl.checkpoints import Learner, decode, encode, make_learner, policy_weights, to_arrays, to_tensors
 from navrl.config import RunConfig, from_dict
 from navrl.errors import NavrlError
-from navrl.evaluate import EvalResult, eval_seed, evaluate_policy, train_seed
+from navrl.evaluate import EvalResult, evaluate_policy, train_seed, validation_seed
 from navrl.learners.state import global_rng_state, set_global_rng_state
 from navrl.sim.env import VecNavEnv
 from navrl.store import Checkpoint, Run, Store
@@ -291,7 +291,7 @@ class Trainer:
             greedy_policy(self.learner),
             self.cfg.sim,
             episodes=cfg.eval_episodes,
-            seed=eval_seed(cfg.seed),
+            seed=validation_seed(cfg.seed),
         )
         loop = self.loop
         loop.last_eval_step = loop.step

@@ -13,6 +13,7 @@ from navrl.evaluate import (
     eval_seed,
     evaluate_policy,
     train_seed,
+    validation_seed,
     wilson_interval,
 )
 
@@ -43,6 +44,9 @@ def test_eval_seeds_never_meet_training_seeds() -> None:
     # run seeds are limited to [0, MAX_RUN_SEED]: every training robot seed lies below eval seeds
     assert eval_seed(0) == EVAL_SEED_OFFSET
     assert train_seed(MAX_RUN_SEED) + TRAIN_SEEDS_PER_RUN - 1 < eval_seed(0)
+    # `navrl eval --seed` takes any seed below the validation range
+    assert eval_seed(10**8) < validation_seed(0)
+    assert validation_seed(MAX_RUN_SEED) + 1000 < 2**32
 
 
 def _sim(world: str) -> SimConfig:

@@ -22,7 +22,7 @@ from torch import nn
 
 from navrl.config import DQNConfig, to_dict
 from navrl.errors import require
-from navrl.learners.networks import q_network
+from navrl.learners.networks import clip_grad_norm_, flush_denormal, q_network
 from navrl.learners.replay import (
     Batch,
     LatestBuffer,
@@ -123,7 +123,8 @@ class DQN:
             self.target_net = copy.deepcopy(self.q_net).requires_grad_(False)
         self._params = list(self.q_net.parameters())
         self._target_params = list(self.target_net.parameters())
-        self.optimizer = torch.optim.Adam(self._params, lr=config.lr, fused=True)
+        fused = self.device.type in ("cpu", "cuda")  # one kernel for all parameters
+        self.optimizer = torch.optim.Adam(self._params, lr=config.lr, fused=fused)
 
         replay = config.replay
         self.adder = NStepAdder(n=replay.n_step, gamma=config.gamma)
@@ -149,7 +150,7 @@ class DQN:
         self.updates = 0
         """Gradient steps taken."""
         self.rounds = 0
-        """Training rounds done (one every train_freq env steps after learning_starts)."""
+        """Training rounds done (one every train_freq env steps past learning_starts)."""
 
     # --- acting ------------------------------------------------------------------------
 
@@ -162,6 +163,7 @@ class DQN:
     def epsilon(self) -> float:
         return self.config.epsilon.value(self.step)
 
+    @flush_denormal()
     def act(self, obs_BO: np.ndarray, explore: bool = True) -> np.ndarray:
         """Actions, int64 (B,), for a batch of observations: ε-greedy, or greedy with explore=False."""
         obs = self._obs_tensor(obs_BO)
@@ -200,17 +202,20 @@ class DQN:
         self.buffer.add(self.adder.push(t))
         self.step += n
 
+    @flush_denormal()
     def update(self) -> dict[str, float]:
         """Run the training rounds now due; their mean diagnostics, or {} if none ran."""
         cfg = self.config
-        if self.step < cfg.learning_starts:
-            return {}
-        rounds_due = (self.step - cfg.learning_starts) // cfg.train_freq + 1
+        # Round k (k = 1, 2, ...) is due once learning_starts + k * train_freq env steps are observed.
+        rounds_due = max(0, (self.step - cfg.learning_starts) // cfg.train_freq)
         n_steps = (rounds_due - self.rounds) * cfg.gradient_steps
         self.rounds = rounds_due
         if n_steps <= 0 or len(self.buffer) == 0:
             return {}
-        latest = self.buffer.take() if isinstance(self.buffer, LatestBuffer) else None
+        latest = None
+        if isinstance(self.buffer, LatestBuffer):  # no replay: all new transitions form one batch
+            latest = self.buffer.take()
+            n_steps = cfg.gradient_steps
         beta = cfg.replay.prioritized.beta(self.step)
         diagnostics = []
         for _ in range(n_steps):
@@ -250,14 +255,14 @@ class DQN:
             p.grad = None
         loss.backward()
         if cfg.max_grad_norm is not None:
-            nn.utils.clip_grad_norm_(self._params, cfg.max_grad_norm, foreach=True)
+            clip_grad_norm_(self._params, cfg.max_grad_norm)
         self.optimizer.step()
         self.updates += 1
 
         with torch.no_grad():
             td_B = target_B - q_B.detach()
             if isinstance(self.buffer, PrioritizedReplayBuffer):
-                self.buffer.update_priorities(batch.index_B.numpy(), td_B.abs().cpu().numpy())
+                self.buffer.update_priorities(batch.index_B.cpu().numpy(), td_B.abs().cpu().numpy())
             if cfg.target_update == "hard" and self.updates % cfg.target_update_interval == 0:
                 torch._foreach_copy_(self._target_params, self._params)
             elif cfg.target_update == "soft":

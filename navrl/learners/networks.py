@@ -6,21 +6,63 @@ discrete actions for Q networks, the action dimension for continuous ones), H hi
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import itertools
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from navrl.config import NetworkConfig
 
+_SUBNORMAL_F32 = np.float32(1e-39)
+_ONE_F32 = np.float32(1.0)
+
+
+@contextlib.contextmanager
+def flush_denormal() -> Iterator[None]:
+    """Flush subnormal floats to zero (FTZ/DAZ) on the CPU inside the block, then restore the mode.
+
+    Adam's first moment of a weight whose gradient is exactly zero (a dead ReLU unit) decays by
+    β1 each step through the subnormal range (< 1.2e-38), and CPU arithmetic on subnormals is
+    ~100x slower: on Pendulum-v1 TD3 about a third of the moments were subnormal and updates
+    took 1.5x as long. Flushing them changes values only below 1.2e-38. The learners' act and
+    update run inside this block, so their results do not depend on the caller's mode.
+    """
+    was_on = bool(_SUBNORMAL_F32 * _ONE_F32 == 0)  # the thread's mode, read off the CPU itself
+    if not was_on:
+        torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        if not was_on:
+            torch.set_flush_denormal(False)
+
+
+# In place: each follows a linear layer, whose output autograd does not keep.
 _ACTIVATIONS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
-    "relu": F.relu,
-    "tanh": torch.tanh,
-    "elu": F.elu,
-    "leaky_relu": F.leaky_relu,
+    "relu": torch.relu_,
+    "tanh": torch.tanh_,
+    "elu": functools.partial(F.elu, inplace=True),
+    "leaky_relu": functools.partial(F.leaky_relu, inplace=True),
 }
+
+
+_OUTPUT_ACTIVATIONS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {"tanh": torch.tanh}
+
+
+def clip_grad_norm_(params: list[nn.Parameter], max_norm: float) -> torch.Tensor:
+    """Scale the gradients so that their global L2 norm is at most ``max_norm``; return the norm before.
+
+    The math of ``torch.nn.utils.clip_grad_norm_`` in four kernels, without its per-call grouping.
+    """
+    grads = [p.grad for p in params if p.grad is not None]
+    norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+    torch._foreach_mul_(grads, (max_norm / (norm + 1e-6)).clamp_(max=1.0))
+    return norm
 
 
 class MLP(nn.Module):
@@ -46,7 +88,7 @@ class MLP(nn.Module):
         self.activation = activation
         self.output_activation = output_activation
         self._act = _ACTIVATIONS[activation]
-        self._out_act = None if output_activation is None else _ACTIVATIONS[output_activation]
+        self._out_act = None if output_activation is None else _OUTPUT_ACTIVATIONS[output_activation]
         self._n_hidden = len(hidden_sizes)
         self.out_size = sizes[-1]
 

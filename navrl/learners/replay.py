@@ -93,12 +93,16 @@ class ReplayBuffer:
     def add(self, t: Transitions) -> np.ndarray:
         """Write N transitions (overwriting the oldest); return the int64 (N,) slots written."""
         n = len(t.reward)
-        index = (self.pos + np.arange(n)) % self.capacity
+        if self.pos + n <= self.capacity:  # the common case: a slice, cheaper than fancy indexing
+            index = slice(self.pos, self.pos + n)
+        else:
+            index = (self.pos + np.arange(n)) % self.capacity
         for name in self._FIELDS:
             getattr(self, name)[index] = getattr(t, name)
+        slots = np.arange(self.pos, self.pos + n) % self.capacity
         self.pos = int((self.pos + n) % self.capacity)
         self.size = min(self.size + n, self.capacity)
-        return index
+        return slots
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
         """``batch_size`` transitions drawn uniformly with replacement."""

@@ -23,7 +23,7 @@ from torch import nn
 
 from navrl.config import TD3Config, to_dict
 from navrl.errors import require
-from navrl.learners.networks import CriticEnsemble, actor_network
+from navrl.learners.networks import CriticEnsemble, actor_network, clip_grad_norm_, flush_denormal
 from navrl.learners.replay import Batch, NStepAdder, PrioritizedReplayBuffer, ReplayBuffer, Transitions
 from navrl.learners.state import check_state, cloned, numpy_generator_state, set_numpy_generator_state
 
@@ -114,8 +114,9 @@ class TD3:
         self.critics_target = copy.deepcopy(self.critics).requires_grad_(False)
         self._actor_params = list(self.actor.parameters())
         self._critic_params = list(self.critics.parameters())
-        self.actor_optimizer = torch.optim.Adam(self._actor_params, lr=config.actor_lr, fused=True)
-        self.critic_optimizer = torch.optim.Adam(self._critic_params, lr=config.critic_lr, fused=True)
+        fused = self.device.type in ("cpu", "cuda")  # one kernel for all parameters
+        self.actor_optimizer = torch.optim.Adam(self._actor_params, lr=config.actor_lr, fused=fused)
+        self.critic_optimizer = torch.optim.Adam(self._critic_params, lr=config.critic_lr, fused=fused)
         self._online = [*self._actor_params, *self._critic_params]
         self._target = [*self.actor_target.parameters(), *self.critics_target.parameters()]
 
@@ -155,6 +156,7 @@ class TD3:
         """σ of the exploration noise now, in units of the [-1, 1] action."""
         return self.config.exploration_noise.value(self.step)
 
+    @flush_denormal()
     def act(self, obs_BO: np.ndarray, explore: bool = True) -> np.ndarray:
         """Env actions (B, A) within the bounds; uniformly random before learning_starts when exploring."""
         obs = torch.from_numpy(np.asarray(obs_BO, np.float32).reshape(-1, self.obs_size)).to(self.device)
@@ -204,12 +206,12 @@ class TD3:
         self.buffer.add(self.adder.push(t))
         self.step += n
 
+    @flush_denormal()
     def update(self) -> dict[str, float]:
         """Run the training rounds now due; their mean diagnostics, or {} if none ran."""
         cfg = self.config
-        if self.step < cfg.learning_starts:
-            return {}
-        rounds_due = (self.step - cfg.learning_starts) // cfg.train_freq + 1
+        # Round k (k = 1, 2, ...) is due once learning_starts + k * train_freq env steps are observed.
+        rounds_due = max(0, (self.step - cfg.learning_starts) // cfg.train_freq)
         n_steps = (rounds_due - self.rounds) * cfg.gradient_steps
         self.rounds = rounds_due
         if n_steps <= 0 or len(self.buffer) == 0:
@@ -266,7 +268,7 @@ class TD3:
             p.grad = None
         critic_loss.backward()
         if cfg.max_grad_norm is not None:
-            nn.utils.clip_grad_norm_(self._critic_params, cfg.max_grad_norm, foreach=True)
+            clip_grad_norm_(self._critic_params, cfg.max_grad_norm)
         self.critic_optimizer.step()
         self.updates += 1
 
@@ -277,7 +279,7 @@ class TD3:
                 p.grad = None
             actor_loss_t.backward(inputs=self._actor_params)  # no gradients into the critics
             if cfg.max_grad_norm is not None:
-                nn.utils.clip_grad_norm_(self._actor_params, cfg.max_grad_norm, foreach=True)
+                clip_grad_norm_(self._actor_params, cfg.max_grad_norm)
             self.actor_optimizer.step()
             self.actor_updates += 1
             with torch.no_grad():
@@ -287,7 +289,9 @@ class TD3:
         with torch.no_grad():
             td_CB = target_B - q_CB.detach()
             if isinstance(self.buffer, PrioritizedReplayBuffer):
-                self.buffer.update_priorities(batch.index_B.numpy(), td_CB.abs().amax(dim=0).cpu().numpy())
+                self.buffer.update_priorities(
+                    batch.index_B.cpu().numpy(), td_CB.abs().amax(dim=0).cpu().numpy()
+                )
             q_B = q_CB[0].detach()
             return torch.stack(
                 (critic_loss.detach(), q_B.mean(), q_B.max(), td_CB[0].abs().mean())
