@@ -354,7 +354,7 @@ def create(
 
 def _train_run(st, run, *, resume: bool, as_json: bool) -> None:
     """Train ``run`` with a progress bar; exit 130 when interrupted."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from navrl.train import INTERRUPTED_EXIT_CODE, prepare, stop_on_signals
 
@@ -362,24 +362,19 @@ def _train_run(st, run, *, resume: bool, as_json: bool) -> None:
     _announce(run, as_json)
     bar = Progress(
         TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        TextColumn("{task.completed:,}/{task.total:,} steps"),
-        TextColumn("{task.fields[sps]:>6,.0f} steps/s"),
-        TextColumn("ep {task.fields[episodes]:,}"),
-        TextColumn("eval success {task.fields[success]}"),
-        TimeElapsedColumn(),
+        BarColumn(bar_width=24),
+        TextColumn("{task.completed:,}/{task.total:,}"),
+        TextColumn("{task.fields[sps]:,.0f} sps"),
+        TextColumn("eval {task.fields[success]}"),
         TimeRemainingColumn(),
         console=err_console,
         disable=as_json,
-        transient=False,
     )
-    task = bar.add_task(
-        run.name, total=run.steps_planned, completed=trainer.loop.step, sps=0.0, episodes=0, success="-"
-    )
+    task = bar.add_task(run.name, total=run.steps_planned, completed=trainer.loop.step, sps=0.0, success="-")
 
     def show(p) -> None:
         success = "-" if p.last_success is None else f"{p.last_success:.0%}"
-        bar.update(task, completed=p.step, sps=p.sps, episodes=p.episodes, success=success)
+        bar.update(task, completed=p.step, sps=p.sps, success=success)
 
     trainer.on_progress = show
     try:
@@ -453,7 +448,6 @@ def train(
                 overrides=overrides,
                 envs=envs,
             )
-        _announce(run, as_json)
         _train_run(st, run, resume=False, as_json=as_json)
 
 
