@@ -705,7 +705,7 @@ MAX_RUN_SEED = 99_999
 class TrainConfig:
     """How long to train and how often to evaluate, checkpoint and log."""
 
-    steps: int = 100_000
+    steps: int = 200_000
     """Env steps to train for, all robots together (navrl resume --steps extends it)."""
     envs: int = 1
     """Robots trained side by side in one world (VecNavEnv); actions are chosen in one batch."""
