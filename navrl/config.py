@@ -119,8 +119,11 @@ def _coerce(value: Any, tp: Any, path: str) -> Any:
         return from_dict(tp, value, prefix=f"{path}.")
     if origin in (typing.Union, types.UnionType):
         args = typing.get_args(tp)
-        if value is None and type(None) in args:
-            return None
+        if type(None) in args and (
+            value is None
+            or (str not in args and isinstance(value, str) and value.lower() in ("none", "null"))
+        ):
+            return None  # TOML has no null: --set max_grad_norm=none means None
         errors = []
         for arg in args:
             if arg is type(None):

@@ -273,3 +273,21 @@ def test_learners_import_no_simulator_store_or_cli():
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_global_generator_states_round_trip_as_plain_data():
+    from navrl.learners.state import global_rng_state, set_global_rng_state
+
+    random.seed(1)
+    np.random.seed(2)
+    torch.manual_seed(3)
+    random.gauss(0, 1)  # leaves a cached gauss_next
+    np.random.standard_normal()  # leaves a cached gauss
+    saved = roundtrip(global_rng_state())
+    expected = (random.random(), random.gauss(0, 1), np.random.standard_normal(), torch.rand(3))
+    random.seed(9)
+    np.random.seed(9)
+    torch.manual_seed(9)
+    set_global_rng_state(saved)
+    got = (random.random(), random.gauss(0, 1), np.random.standard_normal(), torch.rand(3))
+    assert got[:3] == expected[:3] and torch.equal(got[3], expected[3])

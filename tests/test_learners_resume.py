@@ -5,7 +5,8 @@ must be bitwise identical, and so must the stream of update diagnostics. The lea
 through ``torch.save`` / ``torch.load(weights_only=True)``; the gymnasium envs (not the learner's
 concern) are pickled so that the second process resumes them mid-episode.
 
-Run as a script, this file is the worker: ``python test_learners_resume.py PHASE ALGO DIR``.
+The straight run and the first half run in the test process; run as a script, this file is the
+new process of the second half: ``python test_learners_resume.py second ALGO DIR``.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ CASES: dict[str, dict[str, Any]] = {
             TD3Config,
             {
                 "learning_starts": 1_000,
-                "train_freq": 2,
+                "train_freq": 4,
                 "batch_size": 16,
                 "exploration_noise": {"start": 0.5, "end": 0.1, "decay_steps": 4_000},
                 "actor": {"hidden_sizes": [32, 32]},
@@ -76,7 +77,16 @@ def build(algo: str) -> tuple[GymCollector, DQN | TD3]:
 
 
 def run_phase(phase: str, algo: str, out: Path) -> None:
+    """Both halves use one torch thread: the result of a reduction can depend on the thread count."""
+    threads = torch.get_num_threads()
     torch.set_num_threads(1)
+    try:
+        _run_phase(phase, algo, out)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run_phase(phase: str, algo: str, out: Path) -> None:
     steps_per_env = TOTAL_STEPS // CASES[algo]["n_envs"]
     if phase == "straight+first":
         collector, learner = build(algo)
@@ -118,8 +128,8 @@ def assert_identical(a: Any, b: Any, path: str = "state") -> None:
 
 @pytest.mark.parametrize("algo", sorted(CASES))
 def test_resume_in_a_new_process_is_bitwise_identical(algo, tmp_path):
-    for phase in ("straight+first", "second"):
-        subprocess.run([sys.executable, __file__, phase, algo, str(tmp_path)], check=True)
+    run_phase("straight+first", algo, tmp_path)  # here, then the second half in a new process
+    subprocess.run([sys.executable, __file__, "second", algo, str(tmp_path)], check=True)
     straight = json.loads((tmp_path / "straight" / "metrics.json").read_text())
     first = json.loads((tmp_path / "first" / "metrics.json").read_text())
     second = json.loads((tmp_path / "second" / "metrics.json").read_text())

@@ -186,3 +186,10 @@ def test_config_overrides_parse_strings_like_the_cli() -> None:
         apply_overrides(SimConfig(), ["lidar.n_beams=many"])
     with pytest.raises(ConfigError, match="key=value"):
         apply_overrides(SimConfig(), ["lidar.n_beams"])
+
+
+def test_none_sets_optional_settings_but_stays_a_string_for_string_settings() -> None:
+    from navrl.config import build_run_config
+
+    cfg = build_run_config(overrides=["dqn.max_grad_norm=none", "dqn.target_update=none", "dqn.double=false"])
+    assert cfg.dqn.max_grad_norm is None and cfg.dqn.target_update == "none"
