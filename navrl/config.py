@@ -752,6 +752,7 @@ def _nav_dqn() -> DQNConfig:
         batch_size=128,
         learning_starts=2_000,
         train_freq=2,
+        dueling=True,
         target_update="soft",
         tau=0.005,
         epsilon=ScheduleConfig(kind="linear", start=1.0, end=0.05, decay_steps=40_000),
