@@ -763,8 +763,9 @@ def _nav_dqn() -> DQNConfig:
 def _nav_td3() -> TD3Config:
     """TD3 settings for lidar navigation (the defaults of `navrl train --algo td3`)."""
     return TD3Config(
-        batch_size=256,
+        batch_size=128,
         learning_starts=5_000,
+        train_freq=2,
         exploration_noise=ScheduleConfig(kind="linear", start=0.6, end=0.1, decay_steps=100_000),
         replay=ReplayConfig(capacity=300_000),
     )
