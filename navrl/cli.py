@@ -45,6 +45,9 @@ def user_errors() -> Iterator[None]:
         yield
     except NavrlError as exc:
         raise fail(exc) from None
+    except KeyboardInterrupt:  # Ctrl-C outside the training loop (which handles it itself)
+        err_console.print("interrupted", highlight=False)
+        raise typer.Exit(130) from None
 
 
 def print_json(data: object) -> None:
