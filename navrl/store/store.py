@@ -761,23 +761,39 @@ class Store:
         url = resolve_store_url(url)
         if max_attempts < 1 or busy_timeout_s < 0 or backoff_s < 0 or max_backoff_s < backoff_s:
             raise StoreValueError("store retry settings must be non-negative with at least one attempt")
-        engine = _create_engine(url, busy_timeout_s=busy_timeout_s)
-        try:
-            with engine.connect() as connection:
-                status = _schema_status(connection, url)
-            if status.state == "empty" and create:
-                # Creating tables rebuilds none, so this engine's foreign keys do not matter here;
-                # and an in-memory database exists only on this engine's connection.
-                _, status = _migrate(engine, url)
-            if status.state != "current":
-                raise SchemaVersionError(f"cannot use store {status.describe()}")
-        except SQLAlchemyError as exc:
-            engine.dispose()
-            raise _open_error(exc, url) from None
-        except BaseException:
-            engine.dispose()
-            raise
-        return cls(engine, url, max_attempts=max_attempts, backoff_s=backoff_s, max_backoff_s=max_backoff_s)
+        delay = backoff_s
+        jitter = random.Random(secrets.randbits(64))  # not the global generator (see Store._rng)
+        for attempt in range(1, max_attempts + 1):
+            engine = _create_engine(url, busy_timeout_s=busy_timeout_s)
+            try:
+                with engine.connect() as connection:
+                    status = _schema_status(connection, url)
+                if status.state == "empty" and create:
+                    # Creating tables rebuilds none, so this engine's foreign keys do not matter
+                    # here; and an in-memory database exists only on this engine's connection.
+                    _, status = _migrate(engine, url)
+                if status.state != "current":
+                    raise SchemaVersionError(f"cannot use store {status.describe()}")
+            except DBAPIError as exc:
+                engine.dispose()
+                # Processes opening a brand-new file at once race for the lock that switches it
+                # to WAL mode and creates the schema; SQLite reports the loser busy without
+                # waiting. Measured: 8 processes, one failed under load. Try again.
+                if attempt < max_attempts and _is_transient(exc):
+                    time.sleep(delay * (0.5 + jitter.random()))
+                    delay = min(2 * delay, max_backoff_s)
+                    continue
+                raise _open_error(exc, url) from None
+            except SQLAlchemyError as exc:
+                engine.dispose()
+                raise _open_error(exc, url) from None
+            except BaseException:
+                engine.dispose()
+                raise
+            return cls(
+                engine, url, max_attempts=max_attempts, backoff_s=backoff_s, max_backoff_s=max_backoff_s
+            )
+        raise AssertionError("unreachable")  # the loop returns or raises
 
     def close(self) -> None:
         """Release the store's connections (safe to call twice)."""
