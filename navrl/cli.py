@@ -411,7 +411,10 @@ def _train_run(st, run, *, resume: bool, as_json: bool) -> None:
         return
     console.print(f"finished {result.step:,} steps in {result.wall_s:.0f} s")
     if result.evaluation is not None:
-        _print_evaluation(result.evaluation.to_dict(), title=f"evaluation at {result.step:,} steps")
+        _print_evaluation(
+            result.evaluation.to_dict(),
+            title=f"validation at {result.step:,} steps (navrl eval {run.id} reports on test episodes)",
+        )
 
 
 @app.command()
