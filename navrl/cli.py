@@ -301,9 +301,11 @@ def _create(store, *, algo, world, steps, seed, name, config_file, overrides, en
     cfg = build_run_config(
         file=None if config_file is None else str(config_file), options=options, overrides=overrides or []
     )
+    from navrl.sim.task import check_task_fits
     from navrl.sim.worlds import get_world
 
-    get_world(cfg.sim.world)  # an unknown world fails now, not when training starts
+    # A world that is unknown, or too small for the task, fails before the run is stored.
+    check_task_fits(cfg.sim, get_world(cfg.sim.world))
     return store.create_run(
         algo=cfg.algo,
         world=cfg.sim.world,

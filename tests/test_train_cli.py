@@ -232,6 +232,7 @@ def test_runs_list_show_delete(tmp_path: Path, fast: Path) -> None:
         (["train", "--algo", "ppo"], "algo"),
         (["train", "--algo", "td3", "--set", "sim.action=discrete"], "td3 needs continuous"),
         (["create", "--seed", "100000"], "train.seed"),
+        (["train", "--set", "sim.task.goal_radius_m=4.0"], "task.goal_radius_m"),
     ],
 )
 def test_bad_input_is_one_line_and_changes_nothing(tmp_path: Path, args: list[str], message: str) -> None:
