@@ -63,16 +63,20 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return plain(cfg)
 
 
-def describe(cls: type, prefix: str = "") -> list[dict[str, Any]]:
-    """Every leaf setting of dataclass ``cls``: dotted key, type, default and docstring."""
+def describe(cls: type, prefix: str = "", defaults: Any = None) -> list[dict[str, Any]]:
+    """Every leaf setting of dataclass ``cls``: dotted key, type, default and docstring.
+
+    Nested defaults come from the parent's default instance, not the nested class: a
+    RunConfig's DQN settings default to the navigation-tuned values of ``RunConfig().dqn``.
+    """
     hints = typing.get_type_hints(cls)
     docs = field_docs(cls)
-    defaults = cls()
+    defaults = cls() if defaults is None else defaults
     rows: list[dict[str, Any]] = []
     for f in dataclasses.fields(cls):
         tp = hints[f.name]
         if dataclasses.is_dataclass(tp):
-            rows += describe(tp, f"{prefix}{f.name}.")
+            rows += describe(tp, f"{prefix}{f.name}.", getattr(defaults, f.name))
             continue
         rows.append(
             {
