@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -707,6 +708,141 @@ def runs_delete(
 
 
 # -- navrl compare ------------------------------------------------------------------------
+
+
+def _fmt(metric: str, value: float | None) -> str:
+    if value is None or math.isnan(value):
+        return "-"
+    return (
+        f"{value:.1%}" if metric.endswith("_rate") else f"{value:.3f}" if metric == "spl" else f"{value:.2f}"
+    )
+
+
+def _print_comparison(c) -> None:
+    """The tables of `navrl compare`: runs, the settings that differ, groups, pairs."""
+    from navrl.config import flatten
+
+    m = c.metric
+    gid = {g.label: f"G{i + 1}" for i, g in enumerate(c.groups)}
+    runs = Table("id", "name", "group", "seed", "steps", "wall", "sps", title="runs")
+    for head in ("final S/C/T", "best S @step", "test S/C/T", f"score ({c.source})"):
+        runs.add_column(head, justify="right")
+
+    def sct(e) -> str:
+        return "-" if e is None else f"{e.success_rate:.0%}/{e.collision_rate:.0%}/{e.timeout_rate:.0%}"
+
+    for r in c.runs:
+        runs.add_row(
+            str(r.run.id),
+            escape(r.run.name),
+            gid[r.group],
+            str(r.run.seed),
+            f"{r.run.steps_done:,}",
+            "-" if r.wall_s is None else f"{r.wall_s / 60:.1f} min",
+            "-" if r.sps is None else f"{r.sps:,.0f}",
+            sct(r.final),
+            "-" if r.best is None else f"{r.best.success_rate:.0%} @{r.best.step:,}",
+            sct(r.test),
+            _fmt(m, r.score),
+        )
+    console.print(runs)
+    if c.differing:
+        table = Table("id", *c.differing, title="settings that differ between these runs")
+        for r in c.runs:
+            flat = flatten(r.run.config)
+            table.add_row(str(r.run.id), *(escape(json.dumps(flat.get(k))) for k in c.differing))
+        console.print(table)
+    better = "higher" if c.higher_is_better else "lower"
+    groups = Table(
+        "group", "settings", "seeds", f"IQM {m} [95% CI]", "mean ± SE", title=f"groups ({better} is better)"
+    )
+    for g in c.groups:
+        lo, hi = g.iqm_ci
+        se = "" if math.isnan(g.se) else f" ± {_fmt(m, g.se)}"
+        groups.add_row(
+            gid[g.label],
+            escape(g.label),
+            str(len(g.runs)),
+            f"{_fmt(m, g.iqm)} [{_fmt(m, lo)}, {_fmt(m, hi)}]",
+            f"{_fmt(m, g.mean)}{se}",
+        )
+    console.print(groups)
+    if c.pairs:
+        pairs = Table(
+            "A", "B", "P(A better than B) [95% CI]", "Mann–Whitney p", title="probability of improvement"
+        )
+        for p in c.pairs:
+            imp = p.improvement
+            pairs.add_row(
+                gid[p.a],
+                gid[p.b],
+                f"{imp.probability:.2f} [{imp.ci[0]:.2f}, {imp.ci[1]:.2f}]",
+                f"{imp.p_value:.3f}",
+            )
+        console.print(pairs)
+    first = c.runs[0].scored_by
+    kind = {
+        "test": "test (navrl eval)",
+        "final": "final periodic (validation)",
+        "best": "best periodic (validation)",
+    }
+    console.print(
+        f"scores: {m} of each run's {kind[c.source]} evaluation, {first.episodes} episodes"
+        + ("" if c.source == "test" else "; `navrl eval RUN` scores runs on test episodes"),
+        highlight=False,
+    )
+
+
+@app.command()
+def compare(
+    run_refs: Annotated[
+        list[str] | None, typer.Argument(metavar="[RUN]...", help="Runs by id or name (default: all).")
+    ] = None,
+    where: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--where",
+            help="Keep runs where key=value or key!=value (a setting, or status, world, seed, name, tag).",
+        ),
+    ] = None,
+    group_by: Annotated[
+        list[str] | None,
+        typer.Option("--group-by", help="Group by these settings (default: same settings but the seed)."),
+    ] = None,
+    metric: Annotated[
+        str, typer.Option(help="success_rate, collision_rate, timeout_rate, mean_return, spl, ...")
+    ] = "success_rate",
+    source: Annotated[
+        str,
+        typer.Option(
+            "--eval",
+            help="Score by: test (navrl eval), final or best (periodic); auto: test if every run has one.",
+        ),
+    ] = "auto",
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Write learning curves and a bar chart per group (PNG).")
+    ] = None,
+    store: StoreOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Runs side by side, groups across seeds: IQM with bootstrap CIs, mean ± SE, P(A better than B)."""
+    from navrl.compare import compare as compare_runs
+    from navrl.compare import plot as plot_comparison
+
+    with user_errors(), _open_store(store) as st:
+        result = compare_runs(
+            st, run_refs or [], where=where or [], group_by=group_by or [], metric=metric, source=source
+        )
+        if plot is not None:
+            plot_comparison(result, plot)
+    if as_json:
+        print_json(result.to_dict() | {"plot": None if plot is None else str(plot)})
+    else:
+        _print_comparison(result)
+        if plot is not None:
+            console.print(f"wrote {escape(str(plot))}", highlight=False)
+    for warning in result.warnings:
+        err_console.print(f"[yellow]warning:[/] {escape(warning)}", highlight=False, soft_wrap=True)
 
 
 # -- navrl export -------------------------------------------------------------------------

@@ -1,0 +1,509 @@
+"""Runs side by side: which config is better, with numbers that survive seed noise.
+
+:func:`compare` picks runs (by id/name and ``--where`` filters), scores each by one metric
+of one of its evaluations, groups the runs (default: identical config but the seed) and
+aggregates each group across seeds with the statistics of :mod:`navrl.stats`: IQM with a
+95% stratified-bootstrap interval, mean ± standard error, and P(A better than B) for every
+pair of groups. It warns where the scores are not comparable: different evaluation
+protocols, navrl versions, training lengths, unfinished runs.
+
+Which evaluation scores a run (``source``):
+
+- ``test``: its latest `navrl eval` in its own world (test episodes, never used in training);
+- ``final``: the last periodic evaluation during training (validation episodes);
+- ``best``: the best periodic evaluation (the one that picked the best checkpoint, so an
+  optimistic figure);
+- ``auto`` (default): ``test`` when every run has one, else ``final``.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from navrl.config import flatten, parse_value
+from navrl.errors import NavrlError
+from navrl.evaluate import EVAL_SEED_OFFSET, VALIDATION_SEED_OFFSET, validation_seed
+from navrl.stats import Improvement, bootstrap_ci, iqm, mean_se, probability_of_improvement
+from navrl.store import Evaluation, MetricSeries, Run, Store
+
+METRICS: dict[str, bool] = {
+    "success_rate": True,
+    "collision_rate": False,
+    "timeout_rate": False,
+    "mean_return": True,
+    "spl": True,
+    "mean_steps": False,
+    "mean_path_length_m": False,
+}
+"""Evaluation metrics a comparison can rank by, and whether higher is better."""
+SOURCES = ("auto", "test", "final", "best")
+RUN_KEYS = ("status", "name", "tag", "world", "seed")
+"""Filter keys besides the settings (the dotted keys of `navrl config keys`): a run's status,
+name, a tag, and short forms of sim.world and train.seed."""
+SEED_KEY = "train.seed"
+
+
+@dataclass(frozen=True)
+class RunScore:
+    """One run in a comparison: its evaluations, training speed and score."""
+
+    run: Run
+    group: str
+    score: float
+    scored_by: Evaluation
+    final: Evaluation | None
+    best: Evaluation | None
+    test: Evaluation | None
+    wall_s: float | None
+    curve: MetricSeries
+
+    @property
+    def sps(self) -> float | None:
+        return self.run.steps_done / self.wall_s if self.wall_s else None
+
+
+@dataclass(frozen=True)
+class Group:
+    """Runs with the same settings (but the seed), aggregated across seeds."""
+
+    label: str
+    settings: dict[str, Any]
+    runs: list[RunScore]
+    iqm: float = field(init=False)
+    iqm_ci: tuple[float, float] = field(init=False)
+    mean: float = field(init=False)
+    se: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        scores = [r.score for r in self.runs]
+        tasks = [r.scored_by.world for r in self.runs]
+        object.__setattr__(self, "iqm", iqm(scores))
+        object.__setattr__(self, "iqm_ci", bootstrap_ci(scores, tasks=tasks))
+        mean, se = mean_se(scores)
+        object.__setattr__(self, "mean", mean)
+        object.__setattr__(self, "se", se)
+
+
+@dataclass(frozen=True)
+class Pair:
+    """P(a better than b) between two groups."""
+
+    a: str
+    b: str
+    improvement: Improvement
+
+
+@dataclass(frozen=True)
+class Comparison:
+    metric: str
+    higher_is_better: bool
+    source: str
+    runs: list[RunScore]
+    differing: list[str]
+    """Setting keys whose values differ between the runs (the seed excluded)."""
+    groups: list[Group]
+    pairs: list[Pair]
+    warnings: list[str]
+
+    def to_dict(self) -> dict[str, Any]:
+        def evaluation(e: Evaluation | None) -> dict[str, Any] | None:
+            if e is None:
+                return None
+            keys = ("step", "world", "episodes", "eval_seed", "deterministic", "success_rate")
+            keys += (
+                "collision_rate",
+                "timeout_rate",
+                "mean_return",
+                "mean_steps",
+                "mean_path_length_m",
+                "spl",
+            )
+            return {k: getattr(e, k) for k in keys}
+
+        return {
+            "metric": self.metric,
+            "higher_is_better": self.higher_is_better,
+            "source": self.source,
+            "differing_settings": self.differing,
+            "runs": [
+                {
+                    "id": r.run.id,
+                    "name": r.run.name,
+                    "group": r.group,
+                    "algo": r.run.algo,
+                    "world": r.run.world,
+                    "seed": r.run.seed,
+                    "status": r.run.status,
+                    "steps": r.run.steps_done,
+                    "wall_s": r.wall_s,
+                    "sps": r.sps,
+                    "score": r.score,
+                    "settings": {k: flatten(r.run.config).get(k) for k in self.differing},
+                    "final": evaluation(r.final),
+                    "best": evaluation(r.best),
+                    "test": evaluation(r.test),
+                }
+                for r in self.runs
+            ],
+            "groups": [
+                {
+                    "label": g.label,
+                    "settings": g.settings,
+                    "runs": [r.run.id for r in g.runs],
+                    "n": len(g.runs),
+                    "iqm": g.iqm,
+                    "iqm_ci95": list(g.iqm_ci),
+                    "mean": g.mean,
+                    "se": None if math.isnan(g.se) else g.se,
+                }
+                for g in self.groups
+            ],
+            "pairs": [
+                {
+                    "a": p.a,
+                    "b": p.b,
+                    "p_a_better": p.improvement.probability,
+                    "ci95": list(p.improvement.ci),
+                    "mann_whitney_p": p.improvement.p_value,
+                }
+                for p in self.pairs
+            ],
+            "warnings": self.warnings,
+        }
+
+
+# -- choosing runs ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Filter:
+    key: str
+    value: Any
+    negate: bool
+
+    def matches(self, run: Run) -> bool:
+        if self.key == "tag":
+            found = any(_equal(t, self.value) for t in run.tags)
+        elif self.key in RUN_KEYS:
+            found = _equal(getattr(run, self.key), self.value)
+        else:
+            found = _equal(flatten(run.config).get(self.key), self.value)
+        return found != self.negate
+
+
+def _equal(stored: Any, wanted: Any) -> bool:
+    """``--where`` values are TOML literals or bare words: 3e-4 matches 0.0003, soft matches 'soft'."""
+    if isinstance(stored, bool) or isinstance(wanted, bool):
+        return stored is wanted
+    if isinstance(stored, int | float) and isinstance(wanted, int | float):
+        return math.isclose(stored, wanted, rel_tol=1e-12, abs_tol=0.0)
+    return stored == wanted or str(stored) == str(wanted)
+
+
+def parse_filters(items: Iterable[str], known_keys: Iterable[str]) -> list[Filter]:
+    """``key=value`` / ``key!=value`` strings; keys are settings or :data:`RUN_KEYS`."""
+    known = sorted(set(known_keys) | set(RUN_KEYS))
+    filters = []
+    for item in items:
+        negate = "!=" in item
+        key, sep, text = item.partition("!=" if negate else "=")
+        key = key.strip()
+        if not sep or not key:
+            raise NavrlError(f"--where '{item}' is not of the form key=value or key!=value")
+        if key not in known:
+            close = difflib.get_close_matches(key, known, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else " (see navrl config keys)"
+            raise NavrlError(f"--where: unknown key '{key}'{hint}")
+        filters.append(Filter(key, parse_value(text.strip()), negate))
+    return filters
+
+
+def select_runs(store: Store, refs: Sequence[str], where: Sequence[str]) -> list[Run]:
+    """Runs named in ``refs`` (all runs when none), kept where every ``--where`` filter holds."""
+    runs = [store.get_run(ref) for ref in dict.fromkeys(refs)] if refs else store.list_runs()
+    if refs:
+        runs = list({r.id: r for r in runs}.values())  # an id and a name of the same run
+    keys = {k for r in runs for k in flatten(r.config)}
+    filters = parse_filters(where, keys)
+    chosen = [r for r in runs if all(f.matches(r) for f in filters)]
+    if not chosen:
+        what = "the store has no runs" if not runs else "no run matches " + " and ".join(where)
+        raise NavrlError(f"nothing to compare: {what}")
+    return chosen
+
+
+# -- scoring ------------------------------------------------------------------------------
+
+
+def is_test(e: Evaluation) -> bool:
+    """Whether ``e`` ran on test episodes (`navrl eval`) rather than validation episodes."""
+    return EVAL_SEED_OFFSET <= e.eval_seed < VALIDATION_SEED_OFFSET
+
+
+def _wall_s(series: MetricSeries) -> float | None:
+    """Training wall time: the sum of ``time/wall_s``, the seconds of each logging window
+    (evaluations and checkpoints included; process start-up and time between sessions not)."""
+    return float(sum(series.values)) if series.values else None
+
+
+def _score_run(store: Store, run: Run, metric: str) -> dict[str, Any]:
+    evaluations = store.list_evaluations(run.id)
+    periodic = [e for e in evaluations if not is_test(e) and e.world == run.world]
+    tests = [e for e in evaluations if is_test(e) and e.world == run.world]
+    return {
+        "final": max(periodic, key=lambda e: (e.step, e.id), default=None),
+        "best": max(periodic, key=lambda e: (e.success_rate, e.mean_return, -e.step), default=None),
+        "test": max(tests, key=lambda e: e.id, default=None),
+        "wall_s": _wall_s(store.metric_history(run.id, "time/wall_s")),
+        "curve": store.metric_history(run.id, f"eval/{metric}"),
+    }
+
+
+def _protocol(e: Evaluation, run: Run) -> tuple[Any, ...]:
+    # Validation seeds depend on the run seed by design; the offset within the range is the protocol.
+    seed = e.eval_seed - validation_seed(run.seed) if not is_test(e) else e.eval_seed
+    return (e.episodes, seed, e.world, e.deterministic)
+
+
+def _warnings(runs: list[RunScore], groups: list[Group]) -> list[str]:
+    out = []
+    protocols = {_protocol(r.scored_by, r.run) for r in runs}
+    if len(protocols) > 1:
+        parts = []
+        for i, name in enumerate(("episodes", "eval seed", "world", "deterministic")):
+            values = sorted({str(p[i]) for p in protocols})
+            if len(values) > 1:
+                parts.append(f"{name} {' / '.join(values)}")
+        out.append("runs were evaluated under different protocols: " + "; ".join(parts))
+    versions = sorted({r.run.navrl_version for r in runs} | {r.scored_by.navrl_version for r in runs})
+    if len(versions) > 1:
+        out.append(f"runs were trained or evaluated by different navrl versions: {', '.join(versions)}")
+    unfinished = [r.run for r in runs if r.run.status != "finished"]
+    if unfinished:
+        listed = ", ".join(f"{r.id} ({r.status})" for r in unfinished)
+        out.append(f"runs not finished: {listed}")
+    for g in groups:
+        steps = sorted({r.run.steps_done for r in g.runs})
+        if len(steps) > 1:
+            out.append(
+                f"group {g.label}: runs trained for different numbers of steps ({steps[0]:,}–{steps[-1]:,})"
+            )
+        seeds = [r.run.seed for r in g.runs]
+        if len(set(seeds)) < len(seeds):
+            out.append(f"group {g.label}: several runs share a seed ({sorted(seeds)})")
+    return out
+
+
+# -- grouping -----------------------------------------------------------------------------
+
+
+def _differing(runs: Sequence[Run]) -> list[str]:
+    flat = [flatten(r.config) for r in runs]
+    keys = dict.fromkeys(k for f in flat for k in f)
+    return [k for k in keys if k != SEED_KEY and len({json.dumps(f.get(k)) for f in flat}) > 1]
+
+
+def _group_keys(runs: Sequence[Run], group_by: Sequence[str]) -> list[str]:
+    if not group_by:
+        return _differing(runs)
+    known = sorted({k for r in runs for k in flatten(r.config)} | {"status", "world"})
+    for key in group_by:
+        if key not in known:
+            close = difflib.get_close_matches(key, known, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else " (see navrl config keys)"
+            raise NavrlError(f"--group-by: unknown key '{key}'{hint}")
+    return list(dict.fromkeys(group_by))
+
+
+def _settings(run: Run, keys: Sequence[str]) -> dict[str, Any]:
+    flat = flatten(run.config)
+    return {k: getattr(run, k) if k in ("status", "world") else flat.get(k) for k in keys}
+
+
+def _label(settings: dict[str, Any]) -> str:
+    if not settings:
+        return "all"
+    return " ".join(f"{k}={json.dumps(v) if not isinstance(v, str) else v}" for k, v in settings.items())
+
+
+# -- the comparison -----------------------------------------------------------------------
+
+
+def compare(
+    store: Store,
+    refs: Sequence[str] = (),
+    *,
+    where: Sequence[str] = (),
+    group_by: Sequence[str] = (),
+    metric: str = "success_rate",
+    source: str = "auto",
+) -> Comparison:
+    """Score, group and aggregate the chosen runs (see the module docstring)."""
+    if metric not in METRICS:
+        close = difflib.get_close_matches(metric, list(METRICS), n=1)
+        hint = f"did you mean '{close[0]}'? " if close else ""
+        raise NavrlError(f"--metric: unknown metric '{metric}' ({hint}one of {', '.join(METRICS)})")
+    if source not in SOURCES:
+        raise NavrlError(f"--eval must be one of {', '.join(SOURCES)}, got '{source}'")
+    chosen = select_runs(store, refs, where)
+    found = {r.id: _score_run(store, r, metric) for r in chosen}
+    named = bool(refs)
+    warnings: list[str] = []
+
+    missing = [r for r in chosen if found[r.id]["final"] is None and found[r.id]["test"] is None]
+    if missing and named:
+        r = missing[0]
+        raise NavrlError(
+            f"run {r.id} ({r.name}) has no evaluation to compare; evaluate it with `navrl eval {r.id}`"
+        )
+    if missing:
+        warnings.append("left out, no evaluation: " + ", ".join(f"{r.id} ({r.name})" for r in missing))
+        chosen = [r for r in chosen if r not in missing]
+        if not chosen:
+            raise NavrlError("nothing to compare: none of the matching runs has an evaluation")
+
+    if source == "auto":
+        source = "test" if all(found[r.id]["test"] is not None for r in chosen) else "final"
+    lacking = [r for r in chosen if found[r.id][source] is None]
+    if lacking:
+        r = lacking[0]
+        fix = f"evaluate it with `navrl eval {r.id}`" if source == "test" else "it has no periodic evaluation"
+        raise NavrlError(f"run {r.id} ({r.name}) has no {source} evaluation; {fix}")
+
+    keys = _group_keys(chosen, group_by)
+    by_label: dict[str, tuple[dict[str, Any], list[RunScore]]] = {}
+    scores: list[RunScore] = []
+    for run in chosen:
+        settings = _settings(run, keys)
+        label = _label(settings)
+        f = found[run.id]
+        score = RunScore(
+            run=run,
+            group=label,
+            score=float(getattr(f[source], metric)),
+            scored_by=f[source],
+            final=f["final"],
+            best=f["best"],
+            test=f["test"],
+            wall_s=f["wall_s"],
+            curve=f["curve"],
+        )
+        scores.append(score)
+        by_label.setdefault(label, (settings, []))[1].append(score)
+    groups = [Group(label, settings, runs) for label, (settings, runs) in by_label.items()]
+    higher = METRICS[metric]
+    pairs = []
+    for i, a in enumerate(groups):
+        for b in groups[i + 1 :]:
+            sign = 1.0 if higher else -1.0  # "better" is lower for rates of failure, steps and length
+            pairs.append(
+                Pair(
+                    a.label,
+                    b.label,
+                    probability_of_improvement(
+                        [sign * r.score for r in a.runs],
+                        [sign * r.score for r in b.runs],
+                        x_tasks=[r.scored_by.world for r in a.runs],
+                        y_tasks=[r.scored_by.world for r in b.runs],
+                    ),
+                )
+            )
+    return Comparison(
+        metric=metric,
+        higher_is_better=higher,
+        source=source,
+        runs=scores,
+        differing=_differing(chosen),
+        groups=groups,
+        pairs=pairs,
+        warnings=warnings + _warnings(scores, groups),
+    )
+
+
+# -- plots --------------------------------------------------------------------------------
+
+
+def _curves(group: Group) -> tuple[np.ndarray, np.ndarray] | None:
+    """(steps, values[run, step]) on the evaluation steps every run of the group has."""
+    series = [r.curve for r in group.runs if len(r.curve)]
+    if not series:
+        return None
+    common = sorted(set.intersection(*(set(s.steps) for s in series)))
+    if not common:
+        return None
+    values = np.array([[dict(zip(s.steps, s.values, strict=True))[t] for t in common] for s in series])
+    return np.array(common), values
+
+
+def plot(comparison: Comparison, path: str | Path) -> Path:
+    """Learning curves (periodic evaluation vs env steps, mean and 95% bootstrap band per
+    group) beside the per-group scores (IQM with its interval, one dot per run); PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    metric = comparison.metric.replace("_", " ")
+    fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.8), width_ratios=(3, 2))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, g in enumerate(comparison.groups):
+        color = colors[i % len(colors)]
+        curves = _curves(g)
+        if curves is not None:
+            steps, values = curves
+            mean = values.mean(axis=0)
+            band = np.array(
+                [bootstrap_ci(values[:, j], lambda s: s.mean(axis=1), seed=j) for j in range(len(steps))]
+            )
+            left.plot(steps, mean, color=color, label=f"G{i + 1}: {g.label} (n={len(g.runs)})")
+            left.fill_between(steps, band[:, 0], band[:, 1], color=color, alpha=0.2, linewidth=0)
+        lo, hi = g.iqm_ci
+        right.bar(i, g.iqm, color=color, alpha=0.7)
+        right.errorbar(i, g.iqm, yerr=[[g.iqm - lo], [hi - g.iqm]], color="black", capsize=4)
+        right.scatter(np.full(len(g.runs), i), [r.score for r in g.runs], color="black", s=12, zorder=3)
+    left.set_xlabel("env steps")
+    left.set_ylabel(f"{metric} (periodic validation)")
+    left.set_title("learning curves: mean and 95% bootstrap CI")
+    left.grid(alpha=0.3)
+    left.legend(fontsize=7, loc="best")
+    right.set_xticks(range(len(comparison.groups)), [f"G{i + 1}" for i in range(len(comparison.groups))])
+    right.set_ylabel(f"{metric} ({comparison.source} evaluation)")
+    right.set_title("IQM with 95% stratified-bootstrap CI; dots: runs")
+    right.grid(alpha=0.3, axis="y")
+    if comparison.metric.endswith("_rate") or comparison.metric == "spl":
+        for ax in (left, right):
+            ax.set_ylim(-0.02, 1.02)
+    fig.tight_layout()
+    return _save_atomically(fig, path)
+
+
+def _save_atomically(fig: Any, path: Path) -> Path:
+    """Write the figure beside ``path`` and rename it in place: no half-written PNG."""
+    import matplotlib.pyplot as plt
+
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", suffix=".png.tmp")
+    except OSError as exc:
+        plt.close(fig)
+        raise NavrlError(f"cannot write {path}: {exc.strerror or exc}") from None
+    try:
+        with os.fdopen(fd, "wb") as out:
+            fig.savefig(out, format="png", dpi=110)
+        os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        raise NavrlError(f"cannot write {path}: {exc.strerror or exc}") from None
+    finally:
+        plt.close(fig)
+    return path

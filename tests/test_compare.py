@@ -1,0 +1,262 @@
+"""navrl compare: choosing runs, scoring, grouping, statistics, warnings, plots, bad input.
+
+The runs are written straight into a store (no training): each has a config, periodic
+evaluations with an `eval/success_rate` curve, `time/wall_s` rows and optionally a test
+evaluation, so every figure the comparison prints is known in advance.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from navrl.cli import app
+from navrl.compare import compare, plot
+from navrl.config import RunConfig, apply_overrides, to_dict
+from navrl.errors import NavrlError
+from navrl.evaluate import EvalResult, eval_seed, validation_seed
+from navrl.stats import iqm
+from navrl.store import EpisodeResult, Store
+
+runner = CliRunner()
+EVAL_STEPS = (10_000, 20_000, 30_000)
+
+
+def episodes(success: int, n: int, seed: int) -> list[EpisodeResult]:
+    """``success`` successes then collisions, out of n."""
+    return [
+        EpisodeResult(
+            seed=seed + k,
+            outcome="success" if k < success else "collision",
+            episode_return=10.0 if k < success else -5.0,
+            steps=100,
+            path_length_m=5.0,
+            optimal_distance_m=4.0,
+        )
+        for k in range(n)
+    ]
+
+
+def evaluation(st: Store, run, step: int, success: int, n: int, seed: int) -> None:
+    result = EvalResult(
+        world=run.world, eval_seed=seed, deterministic=True, episodes=episodes(success, n, seed)
+    )
+    st.add_evaluation(run.id, step=step, episodes=result.episodes, **result.summary())
+
+
+def add_run(
+    st: Store,
+    *,
+    seed: int,
+    overrides: dict | None = None,
+    curve: tuple[int, ...] = (2, 5, 8),
+    test: int | None = None,
+    test_episodes: int = 20,
+    finish: bool = True,
+    name: str | None = None,
+):
+    """A run with periodic evaluations of 10 episodes (successes = curve) and an optional test."""
+    cfg = apply_overrides(
+        RunConfig(), {"train.seed": seed, "train.steps": EVAL_STEPS[-1], **(overrides or {})}
+    )
+    run = st.create_run(
+        algo=cfg.algo,
+        world=cfg.sim.world,
+        config=to_dict(cfg),
+        seed=seed,
+        steps_planned=EVAL_STEPS[-1],
+        name=name,
+    )
+    st.update_status(run.id, "running")
+    for step, success in zip(EVAL_STEPS, curve, strict=False):
+        evaluation(st, run, step, success, 10, validation_seed(seed))
+        st.log_metrics(run.id, [("eval/success_rate", step, success / 10), ("time/wall_s", step, 30.0)])
+    if test is not None:
+        evaluation(st, run, EVAL_STEPS[-1], test, test_episodes, eval_seed(0))
+    if finish:
+        st.update_status(run.id, "finished", steps_done=EVAL_STEPS[-1])
+    return st.get_run(run.id)
+
+
+@pytest.fixture
+def store(tmp_path: Path):
+    with Store.open(str(tmp_path / "runs.db")) as st:
+        yield st
+
+
+@pytest.fixture
+def ablation(store: Store) -> Store:
+    """Two configs × three seeds; the dueling runs are better on every seed."""
+    for seed, test in zip((1, 2, 3), (12, 14, 16), strict=True):
+        add_run(store, seed=seed, overrides={"dqn.dueling": False}, test=test)
+    for seed, test in zip((1, 2, 3), (17, 18, 20), strict=True):
+        add_run(store, seed=seed, curve=(4, 8, 9), test=test)
+    return store
+
+
+def cli(*args: str) -> tuple[int, str]:
+    result = runner.invoke(app, list(args))
+    return result.exit_code, result.output
+
+
+def test_groups_are_the_runs_with_the_same_settings_but_the_seed(ablation: Store) -> None:
+    c = compare(ablation)
+    assert c.source == "test" and c.metric == "success_rate"
+    assert c.differing == ["dqn.dueling"]
+    assert [g.label for g in c.groups] == ["dqn.dueling=false", "dqn.dueling=true"]
+    plain, dueling = c.groups
+    assert [r.score for r in plain.runs] == [0.6, 0.7, 0.8]
+    assert plain.iqm == pytest.approx(iqm([0.6, 0.7, 0.8]))
+    assert plain.mean == pytest.approx(0.7) and plain.se == pytest.approx(0.1 / np.sqrt(3))
+    assert plain.iqm_ci[0] <= plain.iqm <= plain.iqm_ci[1]
+    (pair,) = c.pairs
+    assert (pair.a, pair.b) == (plain.label, dueling.label)
+    assert pair.improvement.probability == 0.0  # every dueling seed beats every plain seed
+    assert c.warnings == []
+    r = c.runs[0]
+    assert r.final.step == 30_000 and r.best.success_rate == 0.8 and r.test.episodes == 20
+    assert r.wall_s == 90.0 and r.sps == pytest.approx(30_000 / 90)
+
+
+def test_scores_come_from_test_episodes_only_when_every_run_has_them(store: Store) -> None:
+    add_run(store, seed=1, test=15)
+    add_run(store, seed=2)
+    c = compare(store)
+    assert c.source == "final"
+    assert [r.score for r in c.runs] == [0.8, 0.8]
+    with pytest.raises(NavrlError, match=r"run 2 .* has no test evaluation; evaluate it with `navrl eval 2`"):
+        compare(store, source="test")
+    assert [r.score for r in compare(store, source="best").runs] == [0.8, 0.8]
+
+
+def test_best_is_the_best_periodic_evaluation(store: Store) -> None:
+    add_run(store, seed=1, curve=(2, 9, 6))
+    c = compare(store, source="best")
+    assert c.runs[0].score == 0.9 and c.runs[0].best.step == 20_000
+    assert compare(store, source="final").runs[0].score == 0.6
+
+
+def test_lower_is_better_metrics_flip_the_probability(ablation: Store) -> None:
+    c = compare(ablation, metric="collision_rate")
+    assert not c.higher_is_better
+    # Plain runs collide more on every seed (P(collision plain > dueling) = 1), so P(plain better) = 0.
+    assert c.pairs[0].improvement.probability == 0.0
+    assert c.groups[0].mean == pytest.approx(0.3)
+
+
+def test_where_filters_on_settings_status_and_names(ablation: Store) -> None:
+    assert {r.run.id for r in compare(ablation, where=["dqn.dueling=false"]).runs} == {1, 2, 3}
+    assert {r.run.id for r in compare(ablation, where=["dqn.dueling!=false"]).runs} == {4, 5, 6}
+    assert len(compare(ablation, where=["train.seed=2", "status=finished"]).runs) == 2
+    assert len(compare(ablation, where=["seed=2", "world=boxes", "tag!=x"]).runs) == 2
+    assert {r.run.id for r in compare(ablation, ["1", "4"], where=["dqn.lr=5e-4"]).runs} == {1, 4}
+    with pytest.raises(NavrlError, match=r"did you mean 'dqn.dueling'"):
+        compare(ablation, where=["dqn.duelling=true"])
+    with pytest.raises(NavrlError, match=r"not of the form key=value"):
+        compare(ablation, where=["dqn.dueling"])
+    with pytest.raises(NavrlError, match=r"nothing to compare: no run matches sim.world=maze"):
+        compare(ablation, where=["sim.world=maze"])
+
+
+def test_group_by_given_keys(ablation: Store) -> None:
+    c = compare(ablation, group_by=["world"])
+    assert [g.label for g in c.groups] == ["world=boxes"] and len(c.groups[0].runs) == 6
+    assert c.pairs == []
+    with pytest.raises(NavrlError, match=r"--group-by: unknown key 'dqn.duel'"):
+        compare(ablation, group_by=["dqn.duel"])
+
+
+def test_warns_about_protocols_versions_lengths_and_unfinished_runs(store: Store, monkeypatch) -> None:
+    add_run(store, seed=1, test=15)
+    add_run(store, seed=2, test=150, test_episodes=200)
+    (warning,) = compare(store).warnings
+    assert warning == "runs were evaluated under different protocols: episodes 20 / 200"
+
+    monkeypatch.setattr("navrl.store.store.__version__", "0.0.1")
+    add_run(store, seed=3, test=15, finish=False)
+    warnings = compare(store, ["1", "3"]).warnings
+    assert any("different navrl versions" in w and "0.0.1" in w for w in warnings)
+    assert "runs not finished: 3 (running)" in warnings
+
+
+def test_runs_of_a_group_with_the_same_seed_are_flagged(store: Store) -> None:
+    add_run(store, seed=1)
+    add_run(store, seed=1)
+    assert any("share a seed" in w for w in compare(store).warnings)
+
+
+def test_runs_without_evaluations(store: Store) -> None:
+    add_run(store, seed=1, curve=())
+    with pytest.raises(
+        NavrlError, match=r"run 1 .* has no evaluation to compare; evaluate it with `navrl eval 1`"
+    ):
+        compare(store, ["1"])
+    with pytest.raises(NavrlError, match="none of the matching runs has an evaluation"):
+        compare(store)
+    add_run(store, seed=2)
+    c = compare(store)
+    assert [r.run.id for r in c.runs] == [2] and "left out, no evaluation: 1" in c.warnings[0]
+
+
+def test_plot_is_a_real_png(ablation: Store, tmp_path: Path) -> None:
+    import matplotlib.image as mpimg
+
+    path = plot(compare(ablation), tmp_path / "cmp.png")
+    image = mpimg.imread(path)
+    assert image.ndim == 3 and image.shape[0] > 300 and image.shape[1] > 600
+    colours = {tuple(px) for px in (image[..., :3].reshape(-1, 3) * 255).astype(int)[::7]}
+    assert len(colours) > 20  # curves, bands, bars, text: not a blank canvas
+    assert list(tmp_path.glob("*.tmp")) == []
+
+
+# -- the command --------------------------------------------------------------------------
+
+
+def test_cli_prints_the_tables(ablation: Store, tmp_path: Path) -> None:
+    code, out = cli("compare", "--store", ablation.url, "--plot", str(tmp_path / "c.png"))
+    assert code == 0, out
+    for text in (
+        "runs",
+        "groups (higher is better)",
+        "probability of improvement",
+        "dqn.dueling=false",
+        "G2",
+    ):
+        assert text in out
+    assert "scores: success_rate of each run's test (navrl eval) evaluation, 20 episodes" in out
+    assert (tmp_path / "c.png").stat().st_size > 10_000
+
+
+def test_cli_json(ablation: Store) -> None:
+    code, out = cli("compare", "1", "2", "3", "4", "5", "6", "--store", ablation.url, "--json")
+    assert code == 0, out
+    data = json.loads(out)
+    assert [g["n"] for g in data["groups"]] == [3, 3]
+    assert data["pairs"][0]["p_a_better"] == 0.0
+    assert data["runs"][0]["settings"] == {"dqn.dueling": False}
+    assert data["runs"][0]["test"]["episodes"] == 20
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["compare", "99"], "no run"),
+        (["compare", "--where", "algo=td3"], "nothing to compare"),
+        (["compare", "--metric", "sucess_rate"], "did you mean 'success_rate'"),
+        (["compare", "--eval", "latest"], "--eval must be one of"),
+        (["compare", "--plot", "/nonexistent-dir/c.png"], "cannot write /nonexistent-dir/c.png"),
+    ],
+)
+def test_cli_bad_input_is_one_line(ablation: Store, args: list[str], message: str) -> None:
+    code, out = cli(*args, "--store", ablation.url)
+    assert code == 1
+    assert message in out and len(out.strip().splitlines()) == 1 and "Traceback" not in out
+
+
+def test_cli_on_an_empty_store(tmp_path: Path) -> None:
+    code, out = cli("compare", "--store", str(tmp_path / "empty.db"))
+    assert code == 1 and "nothing to compare: the store has no runs" in out
