@@ -1,14 +1,14 @@
 """The textbook DQN ablation in the boxes world, then `navrl compare` on it.
 
-    python bench/ablation.py --store /tmp/ablation.db --seeds 1 2 3 --steps 100000
+    python bench/ablation.py --store /tmp/ablation.db --seeds 1 2 3 4 5 --steps 100000
 
 Variants (every other setting is navrl's default: 3-step returns, soft target τ = 0.005,
 ε 1 → 0.05 over 40k steps, Adam 5e-4, batch 128):
 
-    dqn           replay + target network, plain Q head, max-target (Mnih et al. 2015)
-    no-replay     dqn learning from each new transition only (dqn.replay.enabled=false)
-    no-target     dqn bootstrapping from the online network (dqn.target_update=none)
-    double+duel   dqn with double Q-learning and a dueling head (navrl's default DQN)
+    dqn             replay + target network, plain Q head, max-target (Mnih et al. 2015)
+    no-replay       dqn learning from each new transition only (dqn.replay.enabled=false)
+    no-target       dqn bootstrapping from the online network (dqn.target_update=none)
+    double-dueling  dqn with double Q-learning and a dueling head (navrl's default DQN)
 
 Each run is a real `navrl train` process (``--parallel`` at a time), evaluated by
 `navrl eval --episodes N` on the test episodes; the script ends with the compare command and
@@ -30,7 +30,7 @@ VARIANTS: dict[str, list[str]] = {
     "dqn": PLAIN,
     "no-replay": [*PLAIN, "--set", "dqn.replay.enabled=false"],
     "no-target": [*PLAIN, "--set", "dqn.target_update=none"],
-    "double+duel": [],
+    "double-dueling": [],
 }
 
 
@@ -71,7 +71,7 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--store", required=True)
-    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--world", default="boxes")
     parser.add_argument("--episodes", type=int, default=200)

@@ -724,8 +724,13 @@ def _print_comparison(c) -> None:
 
     m = c.metric
     gid = {g.label: f"G{i + 1}" for i, g in enumerate(c.groups)}
-    runs = Table("id", "name", "group", "seed", "steps", "wall", "sps", title="runs")
-    for head in ("final S/C/T", "best S @step", "test S/C/T", f"score ({c.source})"):
+    runs = Table("id", title="runs")
+    runs.add_column("name", min_width=min(28, max(len(r.run.name) for r in c.runs)))
+    runs.add_column("group")
+    runs.add_column("algo, world", no_wrap=True)
+    for head in ("seed", "steps", "wall", "sps"):
+        runs.add_column(head, justify="right", no_wrap=True)
+    for head in ("final S/C/T", "return", "best S @step", "test S/C/T", f"score ({c.source})"):
         runs.add_column(head, justify="right")
 
     def sct(e) -> str:
@@ -736,11 +741,13 @@ def _print_comparison(c) -> None:
             str(r.run.id),
             escape(r.run.name),
             gid[r.group],
+            f"{r.run.algo}, {escape(r.run.world)}",
             str(r.run.seed),
             f"{r.run.steps_done:,}",
             "-" if r.wall_s is None else f"{r.wall_s / 60:.1f} min",
             "-" if r.sps is None else f"{r.sps:,.0f}",
             sct(r.final),
+            "-" if r.final is None else f"{r.final.mean_return:.1f}",
             "-" if r.best is None else f"{r.best.success_rate:.0%} @{r.best.step:,}",
             sct(r.test),
             _fmt(m, r.score),

@@ -330,6 +330,15 @@ def _settings(run: Run, keys: Sequence[str]) -> dict[str, Any]:
     return {k: getattr(run, k) if k in ("status", "world") else flat.get(k) for k in keys}
 
 
+def _short_label(settings: dict[str, Any]) -> str:
+    """The label without the key prefix every key shares (``dqn.double`` -> ``double``)."""
+    keys = [k.split(".") for k in settings]
+    common = 0
+    while keys and all(len(k) > common + 1 and k[common] == keys[0][common] for k in keys):
+        common += 1
+    return _label({".".join(k.split(".")[common:]): v for k, v in settings.items()})
+
+
 def _label(settings: dict[str, Any]) -> str:
     if not settings:
         return "all"
@@ -466,7 +475,9 @@ def plot(comparison: Comparison, path: str | Path) -> Path:
             band = np.array(
                 [bootstrap_ci(values[:, j], lambda s: s.mean(axis=1), seed=j) for j in range(len(steps))]
             )
-            left.plot(steps, mean, color=color, label=f"G{i + 1}: {g.label} (n={len(g.runs)})")
+            left.plot(
+                steps, mean, color=color, label=f"G{i + 1}: {_short_label(g.settings)} (n={len(g.runs)})"
+            )
             left.fill_between(steps, band[:, 0], band[:, 1], color=color, alpha=0.2, linewidth=0)
         lo, hi = g.iqm_ci
         right.bar(i, g.iqm, color=color, alpha=0.7)

@@ -260,3 +260,12 @@ def test_cli_bad_input_is_one_line(ablation: Store, args: list[str], message: st
 def test_cli_on_an_empty_store(tmp_path: Path) -> None:
     code, out = cli("compare", "--store", str(tmp_path / "empty.db"))
     assert code == 1 and "nothing to compare: the store has no runs" in out
+
+
+def test_plot_legend_drops_the_prefix_every_key_shares() -> None:
+    from navrl.compare import _short_label
+
+    assert (
+        _short_label({"dqn.double": False, "dqn.replay.enabled": True}) == "double=false replay.enabled=true"
+    )
+    assert _short_label({"dqn.lr": 0.001, "algo": "dqn"}) == "dqn.lr=0.001 algo=dqn"
