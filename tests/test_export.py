@@ -1,0 +1,348 @@
+"""`navrl export checkpoint`: each format loaded back independently, its sidecar, parity, bad input."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+import torch
+from gymnasium.utils import seeding
+from typer.testing import CliRunner
+
+import navrl.export
+from navrl.checkpoints import load_policy_weights, make_learner
+from navrl.cli import app
+from navrl.config import RunConfig, from_dict
+from navrl.export import Parity, policy_from_state_dict
+from navrl.sim.env import NavSim
+from navrl.store import Store
+
+# torch 2.13 deprecates torch.jit (it still works); the TorchScript format uses it.
+pytestmark = pytest.mark.filterwarnings("ignore:`torch\\.jit:DeprecationWarning")
+
+runner = CliRunner()
+
+TINY = """
+[train]
+eval_every = 400
+eval_episodes = 2
+checkpoint_every = 400
+log_every = 200
+
+[dqn]
+learning_starts = 200
+batch_size = 32
+[dqn.network]
+hidden_sizes = [32, 32]
+
+[td3]
+learning_starts = 200
+batch_size = 32
+[td3.actor]
+hidden_sizes = [32, 32]
+[td3.critic]
+hidden_sizes = [32, 32]
+"""
+RUNS = {"dqn": "dq", "td3": "td"}
+SUFFIX = {"onnx": ".onnx", "torchscript": ".pt", "state-dict": ".pth"}
+V_MAX_MPS, OMEGA_MAX_RADPS = 0.5, 2.0  # the defaults of sim.robot
+
+
+def cli(*args: str) -> tuple[int, str]:
+    result = runner.invoke(app, list(args))
+    return result.exit_code, result.output
+
+
+@pytest.fixture(scope="module")
+def db(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """A store with a tiny trained run of each algorithm and a run that was never trained."""
+    folder = tmp_path_factory.mktemp("export-store")
+    config = folder / "tiny.toml"
+    config.write_text(TINY)
+    url = str(folder / "runs.db")
+    for algo, name in RUNS.items():
+        code, out = cli(
+            "train", "--algo", algo, "--steps", "400", "--config", str(config), "--name", name, "--store", url
+        )
+        assert code == 0, out
+    assert cli("create", "--name", "untrained", "--store", url)[0] == 0
+    return url
+
+
+def env_observations(cfg: RunConfig, n_steps: int = 40, robots: int = 4) -> np.ndarray:
+    """Observations of seeded random-action episodes in the run's world (not the export's sampler)."""
+    sim = NavSim(cfg.sim, robots)
+    try:
+        rng = np.random.default_rng(5)
+        for i in range(robots):
+            sim.rngs[i] = seeding.np_random(100 + i)[0]
+        sim.reset_robots(list(range(robots)))
+        chunks = []
+        for _ in range(n_steps):
+            chunks.append(sim.observations())
+            if cfg.algo == "dqn":
+                actions = rng.integers(0, sim.actions.space.n, robots)
+            else:
+                actions = rng.uniform(-1, 1, (robots, 2)).astype(np.float32)
+            _, _, terminated, truncated, _ = sim.step(actions)
+            ended = np.flatnonzero(terminated | truncated).tolist()
+            if ended:
+                sim.reset_robots(ended)
+        return np.concatenate(chunks).astype(np.float32)
+    finally:
+        sim.close()
+
+
+def reference(db: str, name: str, obs: np.ndarray) -> dict[str, np.ndarray]:
+    """The stored best policy and the env's own action map on ``obs``."""
+    with Store.open(db) as st:
+        run = st.get_run(name)
+        ckpt = st.find_checkpoint(run.id, "best")
+        blob = st.load_checkpoint(ckpt, "weights")
+    cfg = from_dict(RunConfig, run.config)
+    sim = NavSim(cfg.sim, 1)
+    try:
+        learner = make_learner(cfg, sim.observation_space, sim.actions.space)
+        load_policy_weights(learner, blob)
+        action = learner.act(obs, explore=False)
+        v, w = sim.actions.commands(action)
+        with torch.inference_mode():
+            raw = learner.policy(torch.from_numpy(obs)).numpy()
+        return {
+            "command": np.stack((v, w), axis=1),
+            "action": action,
+            "raw": raw,
+            "table": sim.actions.table(),
+        }
+    finally:
+        sim.close()
+
+
+def run_exported(path: Path, fmt: str, algo: str, obs: np.ndarray) -> dict[str, np.ndarray]:
+    """Load the file as a user would, without navrl's loaders (but for the module rebuild)."""
+    names = ["command", "action", "q_values"] if algo == "dqn" else ["command", "action"]
+    if fmt == "onnx":
+        session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        assert [i.name for i in session.get_inputs()] == ["obs"]
+        assert session.get_inputs()[0].shape == ["batch", obs.shape[1]]
+        assert [o.name for o in session.get_outputs()] == names
+        return dict(zip(names, session.run(names, {"obs": obs}), strict=True))
+    if fmt == "torchscript":
+        module = torch.jit.load(str(path))
+    else:
+        payload = torch.load(path, weights_only=True)
+        assert payload["algo"] == algo and payload["obs_size"] == obs.shape[1]
+        module = policy_from_state_dict(payload)
+    with torch.inference_mode():
+        outputs = module(torch.from_numpy(obs))
+    return {name: out.numpy() for name, out in zip(names, outputs, strict=True)}
+
+
+@pytest.mark.parametrize("fmt", ["onnx", "torchscript", "state-dict"])
+@pytest.mark.parametrize("algo", ["dqn", "td3"])
+def test_export_matches_the_policy_and_the_env_action_map(
+    db: str, tmp_path: Path, algo: str, fmt: str
+) -> None:
+    name = RUNS[algo]
+    path = tmp_path / f"nav{SUFFIX[fmt]}"
+    code, out = cli("export", "checkpoint", name, "--format", fmt, "-o", str(path), "--store", db)
+    assert code == 0, out
+    assert "parity on 1,000 env observations: max |Δcommand|" in out
+    if algo == "dqn":
+        assert "discrete actions identical 1000/1000" in out
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([path.name, path.name + ".json"])
+
+    with Store.open(db) as st:
+        run = st.get_run(name)
+        ckpt = st.find_checkpoint(run.id, "best")
+    cfg = from_dict(RunConfig, run.config)
+    obs = env_observations(cfg)
+    ref = reference(db, name, obs)
+    got = run_exported(path, fmt, algo, obs)
+    assert got["command"].dtype == np.float32 and got["command"].shape == (len(obs), 2)
+    assert np.abs(got["command"] - ref["command"]).max() <= 1e-5
+    if algo == "dqn":
+        assert got["action"].dtype == np.int64
+        np.testing.assert_array_equal(got["action"], ref["action"])
+        np.testing.assert_allclose(got["q_values"], ref["raw"], atol=1e-5, rtol=0)
+        table = np.array(ref["table"], dtype=np.float32)
+        # Every command is a row of the action table: the one the action indexes.
+        np.testing.assert_array_equal(got["command"], table[got["action"]])
+    else:
+        np.testing.assert_allclose(got["action"], ref["raw"], atol=1e-5, rtol=0)
+        assert np.all(np.abs(got["action"]) <= 1.0)
+        assert np.all((got["command"][:, 0] >= 0.0) & (got["command"][:, 0] <= V_MAX_MPS))
+        assert np.all(np.abs(got["command"][:, 1]) <= OMEGA_MAX_RADPS)
+
+    sidecar = json.loads((tmp_path / f"{path.name}.json").read_text())
+    assert sidecar["format"] == "navrl-export" and sidecar["format_version"] == 1
+    assert sidecar["file"] == path.name
+    assert sidecar["file_format"] == fmt
+    assert sidecar["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
+    assert sidecar["run"] == {"id": run.id, "name": name, "seed": run.seed}
+    assert sidecar["checkpoint"] == {"id": ckpt.id, "step": ckpt.step, "kind": "best"}
+    assert sidecar["algo"] == algo and sidecar["world"] == "boxes"
+    assert sidecar["navrl_version"] == navrl.__version__
+    assert sidecar["onnx_opset"] == (navrl.export.ONNX_OPSET if fmt == "onnx" else None)
+    assert sidecar["control_period_s"] == 0.1
+    layout = sidecar["observation"]
+    assert layout["size"] == obs.shape[1] == sidecar["inputs"][0]["shape"][1]
+    assert layout["lidar_beams"] == len(layout["lidar_beam_angles_rad"]) == cfg.sim.lidar.n_beams
+    assert layout["lidar_max_range_m"] == cfg.sim.lidar.max_range_m
+    assert [o["name"] for o in sidecar["outputs"]] == list(got)
+    assert sidecar["inputs"][0]["name"] == "obs"
+    if algo == "dqn":
+        assert sidecar["action"]["kind"] == "discrete"
+        assert [(r["v_mps"], r["omega_radps"]) for r in sidecar["action"]["table"]] == ref["table"]
+        assert sidecar["parity"]["discrete_actions_identical"] == 1000
+    else:
+        assert sidecar["action"]["kind"] == "continuous"
+        assert sidecar["action"]["v_max_mps"] == V_MAX_MPS
+        assert sidecar["action"]["omega_max_radps"] == OMEGA_MAX_RADPS
+        assert sidecar["parity"]["discrete_actions_identical"] is None
+    assert sidecar["parity"]["observations"] == 1000
+    assert 0 <= sidecar["parity"]["max_abs_command_diff"] <= 1e-5
+
+
+def test_default_output_name_and_json(db: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    code, out = cli(
+        "export", "checkpoint", "dq", "--checkpoint", "last", "--format", "torchscript", "--store", db
+    )
+    assert code == 0, out
+    assert "wrote dq-400.pt (torchscript" in out and "dq-400.pt.json" in out
+    assert (tmp_path / "dq-400.pt").is_file() and (tmp_path / "dq-400.pt.json").is_file()
+
+    code, out = cli("export", "checkpoint", "td", "--format", "state-dict", "--store", db, "--json")
+    assert code == 0, out
+    data = json.loads(out)
+    assert data["path"] == "td-400.state-dict.pt" and data["checkpoint"]["step"] == 400
+    assert data["parity"]["max_abs_command_diff"] <= 1e-5
+    assert json.loads((tmp_path / "td-400.state-dict.pt.json").read_text())["sha256"] == data["sha256"]
+
+
+def assert_one_line_failure(code: int, out: str, *needles: str) -> None:
+    assert code == 1, out
+    assert "Traceback" not in out
+    assert len(out.strip().splitlines()) == 1, out
+    for needle in needles:
+        assert needle in out, out
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["nope"], "nope"),
+        (["untrained"], "no best checkpoint"),
+        (["untrained", "--checkpoint", "last"], "no checkpoint yet"),
+        (["dq", "--checkpoint", "soon"], "use best, last or a step number"),
+        (["dq", "--checkpoint", "123"], "no checkpoint at step 123"),
+        (["dq", "--format", "tflite"], "--format must be one of onnx, torchscript, state-dict"),
+    ],
+)
+def test_bad_run_checkpoint_or_format(db: str, tmp_path: Path, args: list[str], needle: str) -> None:
+    code, out = cli("export", "checkpoint", *args, "-o", str(tmp_path / "nav.onnx"), "--store", db)
+    assert_one_line_failure(code, out, needle)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unwritable_output_paths(db: str, tmp_path: Path) -> None:
+    a_file = tmp_path / "file.txt"
+    a_file.write_text("")
+    for output, needle in [
+        (tmp_path / "missing" / "nav.pt", "does not exist"),
+        (a_file / "nav.pt", "does not exist"),
+        (tmp_path, "is a directory"),
+    ]:
+        code, out = cli(
+            "export", "checkpoint", "dq", "--format", "torchscript", "-o", str(output), "--store", db
+        )
+        assert_one_line_failure(code, out, "cannot write", needle)
+    assert list(tmp_path.iterdir()) == [a_file]
+
+
+@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="root writes into read-only folders")
+def test_read_only_folder(db: str, tmp_path: Path) -> None:
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o500)
+    try:
+        code, out = cli(
+            "export", "checkpoint", "dq", "--format", "torchscript", "-o", str(folder / "a.pt"), "--store", db
+        )
+        assert_one_line_failure(code, out, "cannot write", "ermission denied")
+        assert list(folder.iterdir()) == []
+    finally:
+        folder.chmod(0o700)
+
+
+def test_a_failing_write_leaves_no_file(db: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A write that fails at the last step (here the rename) leaves neither file nor temporary."""
+
+    def full_disk(src: object, dst: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(navrl.export.os, "replace", full_disk)
+    code, out = cli(
+        "export", "checkpoint", "td", "--format", "torchscript", "-o", str(tmp_path / "a.pt"), "--store", db
+    )
+    assert_one_line_failure(code, out, "cannot write", "No space left on device")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_missing_onnx_packages_name_the_extra(
+    db: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)  # makes `import onnxruntime` fail
+    code, out = cli(
+        "export", "checkpoint", "dq", "--format", "onnx", "-o", str(tmp_path / "a.onnx"), "--store", db
+    )
+    assert_one_line_failure(code, out, "pip install 'navrl[export]'")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("algo", ["dqn", "td3"])
+def test_parity_check_fails_when_the_exported_model_differs(
+    db: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, algo: str
+) -> None:
+    """Corrupt the module before it is exported: the check must catch it and write nothing."""
+    original = navrl.export.command_policy
+
+    def corrupted(learner, actions):
+        module = original(learner, actions)
+        with torch.no_grad():  # negate the output layer: argmax becomes argmin, the action flips
+            for param in list(module.parameters())[-2:]:
+                param.neg_()
+        return module
+
+    monkeypatch.setattr(navrl.export, "command_policy", corrupted)
+    code, out = cli(
+        "export",
+        "checkpoint",
+        RUNS[algo],
+        "--format",
+        "torchscript",
+        "-o",
+        str(tmp_path / "a.pt"),
+        "--store",
+        db,
+    )
+    assert_one_line_failure(code, out, "parity check failed, nothing written", "max |Δcommand|")
+    if algo == "dqn":
+        assert "identical 1000/1000" not in out
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_parity_is_not_ok_with_nan() -> None:
+    nan = float("nan")
+    assert not Parity(
+        observations=3, max_abs_command_diff=nan, max_abs_raw_diff=0.0, actions_identical=None
+    ).ok
+    assert not Parity(observations=3, max_abs_command_diff=0.0, max_abs_raw_diff=0.0, actions_identical=2).ok
+    assert Parity(observations=3, max_abs_command_diff=1e-6, max_abs_raw_diff=0.0, actions_identical=3).ok
