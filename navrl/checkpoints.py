@@ -80,3 +80,21 @@ def load_policy_weights(learner: Learner, blob: bytes) -> None:
         learner.policy.load_state_dict(data["policy"])
     except RuntimeError as exc:  # shapes that do not match the run's config
         raise NavrlError(f"the checkpoint's policy does not fit the run's network: {exc}") from None
+
+
+def policy_checkpoint(store, run_ref: int | str, which: str | int = "best"):
+    """(run, checkpoint) for ``best``, ``last`` or a step, when it holds policy weights."""
+    run = store.get_run(run_ref)
+    checkpoint = store.find_checkpoint(run.id, which)
+    if checkpoint.weights is None:
+        raise NavrlError(f"checkpoint at step {checkpoint.step} of run {run.id} has no policy weights")
+    return run, checkpoint
+
+
+def load_policy(
+    store, checkpoint, cfg: RunConfig, observation_space: gym.Space, action_space: gym.Space
+) -> Learner:
+    """The run's learner with the checkpoint's policy weights (for acting, not for training)."""
+    learner = make_learner(cfg, observation_space, action_space)
+    load_policy_weights(learner, store.load_checkpoint(checkpoint, "weights"))
+    return learner

@@ -514,6 +514,15 @@ def eval_cmd(
     stochastic: Annotated[
         bool, typer.Option("--stochastic", help="Keep exploring (ε or noise) while evaluating.")
     ] = False,
+    record: Annotated[
+        Path | None,
+        typer.Option(
+            "--record",
+            metavar="FILE.mcap",
+            help="Also write the episodes to this MCAP file for Foxglove (map, lidar, poses, actions, "
+            "Q-values / actor output, outcomes).",
+        ),
+    ] = None,
     store: StoreOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
@@ -522,13 +531,28 @@ def eval_cmd(
 
     with user_errors(), _open_store(store) as st:
         result, ckpt = evaluate_checkpoint(
-            st, run_ref, which=checkpoint, world=world, episodes=episodes, seed=seed, stochastic=stochastic
+            st,
+            run_ref,
+            which=checkpoint,
+            world=world,
+            episodes=episodes,
+            seed=seed,
+            stochastic=stochastic,
+            record=record,
         )
     ev = result.to_dict()
+    recorded = None if record is None else {"path": str(record), "bytes": record.stat().st_size}
     if as_json:
-        print_json({"checkpoint_step": ckpt.step, **ev})
+        print_json({"checkpoint_step": ckpt.step, **ev, **({"record": recorded} if recorded else {})})
         return
     _print_evaluation(ev, title=f"run {ckpt.run_id}, checkpoint at {ckpt.step:,} steps ({ckpt.kind})")
+    if recorded is not None:
+        console.print(
+            f"recorded {len(result.episodes)} episodes to {escape(str(record))} "
+            f"({recorded['bytes'] / 1e6:.2f} MB); open it in Foxglove",
+            highlight=False,
+            soft_wrap=True,
+        )
 
 
 def _owner_gone(run) -> bool:
@@ -904,6 +928,71 @@ def export_checkpoint_cmd(
 
 
 # -- navrl render -------------------------------------------------------------------------
+
+
+@app.command("render")
+def render_cmd(
+    target: Annotated[
+        str,
+        typer.Argument(
+            metavar="RUN|FILE.mcap",
+            help="A run id or name, or a recording made by navrl eval --record (a .mcap file).",
+            show_default=False,
+        ),
+    ],
+    output: Annotated[
+        Path, typer.Option("-o", "--output", help="The PNG file to write.", show_default=False)
+    ],
+    episodes: Annotated[int, typer.Option(min=1, help="Episodes to draw (of a recording: its first N).")] = 9,
+    checkpoint: Annotated[
+        str | None, typer.Option(help="RUN only: best, last, or a step number [default: best].")
+    ] = None,
+    world: Annotated[str | None, typer.Option(help="RUN only: drive in another world (transfer).")] = None,
+    seed: Annotated[
+        int | None,
+        typer.Option(min=0, max=10**8, help="RUN only: evaluation seed, as for navrl eval [default: 0]."),
+    ] = None,
+    store: StoreOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Draw evaluation trajectories over the world map, coloured by outcome, to a PNG.
+
+    For RUN it runs the test episodes navrl eval would (same seeds, deterministic policy)
+    and does not store that evaluation. One map holds every path where the layout is fixed;
+    worlds that re-draw obstacles every episode (boxes) get one panel per episode.
+    """
+    with user_errors():
+        if target.lower().endswith(".mcap"):
+            from navrl.sim.render import render_recording
+
+            run_only = (("--checkpoint", checkpoint), ("--world", world), ("--seed", seed))
+            given = [name for name, value in run_only if value is not None]
+            if given:
+                raise NavrlError(f"{', '.join(given)}: for a run, not for a recording")
+            summary = render_recording(target, output, episodes=episodes)
+        else:
+            from navrl.evaluate import render_checkpoint
+
+            with _open_store(store) as st:
+                summary = render_checkpoint(
+                    st,
+                    target,
+                    output,
+                    which=checkpoint or "best",
+                    world=world,
+                    episodes=episodes,
+                    seed=seed or 0,
+                )
+    if as_json:
+        print_json(summary)
+        return
+    counts = ", ".join(f"{n} {outcome}" for outcome, n in summary["counts"].items())
+    console.print(
+        f"wrote {escape(summary['output'])}: {summary['episodes']} episodes in {escape(summary['world'])} "
+        f"({counts}; {'one panel per episode' if summary['layout'] == 'panels' else 'one map'})",
+        highlight=False,
+        soft_wrap=True,
+    )
 
 
 if __name__ == "__main__":

@@ -15,7 +15,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import numpy as np
 from gymnasium.utils import seeding
@@ -23,7 +24,13 @@ from gymnasium.utils import seeding
 from navrl.config import SimConfig
 from navrl.sim.env import NavSim
 from navrl.sim.task import OUTCOMES
+from navrl.sim.worlds import get_world
 from navrl.store import EpisodeResult
+
+if TYPE_CHECKING:
+    from navrl.checkpoints import Learner
+    from navrl.config import RunConfig
+    from navrl.store import Checkpoint, Run
 
 EVAL_SEED_OFFSET = 1_000_000_000
 """Evaluation seeds (`navrl eval --seed s`: s + this) are offset by this from the user's --seed."""
@@ -40,8 +47,35 @@ EVAL_PARALLEL_ROBOTS = 16
 Z_95 = 1.959963984540054
 """The standard normal quantile for a two-sided 95% interval."""
 
-Policy = Callable[[np.ndarray], np.ndarray]
-"""Maps observations (N, O) to env actions for N robots."""
+
+class PolicyOutput(NamedTuple):
+    """What a policy may return instead of bare actions: the actions and per-robot extras
+    (name -> (N, K) array, e.g. ``q_values``) that an :class:`EpisodeObserver` sees."""
+
+    actions: np.ndarray
+    extras: dict[str, np.ndarray]
+
+
+Policy = Callable[[np.ndarray], np.ndarray | PolicyOutput]
+"""Maps observations (N, O) to env actions for N robots (or a PolicyOutput with extras)."""
+
+
+class EpisodeObserver(Protocol):
+    """Watches the episodes of :func:`evaluate_policy` as they run (to record or draw them).
+
+    Calls are per robot of the NavSim that runs episode ``episode``: after its reset, after
+    each step (its pose, scan and command are then the step's result), and when it ends.
+    """
+
+    def episode_started(self, episode: int, seed: int, sim: NavSim, robot: int) -> None: ...
+
+    def stepped(
+        self, episode: int, sim: NavSim, robot: int, action: Any, extras: dict[str, np.ndarray], reward: float
+    ) -> None: ...
+
+    def episode_ended(
+        self, episode: int, outcome: str, episode_return: float, path_length_m: float
+    ) -> None: ...
 
 
 def eval_seed(seed: int) -> int:
@@ -145,11 +179,14 @@ def evaluate_policy(
     seed: int,
     deterministic: bool = True,
     parallel: int = EVAL_PARALLEL_ROBOTS,
+    observer: EpisodeObserver | None = None,
 ) -> EvalResult:
     """Run ``episodes`` episodes seeded ``seed, seed + 1, …`` with ``policy``.
 
     ``seed`` is the env seed of episode 0 (see :func:`eval_seed`). ``deterministic`` only
-    records how the caller built the policy.
+    records how the caller built the policy. ``observer`` sees every episode as it runs,
+    with the extras of a policy that returns a :class:`PolicyOutput`; it changes nothing
+    the episodes do.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -167,19 +204,31 @@ def evaluate_policy(
             if next_episode >= episodes:
                 running[i] = None
                 return
-            running[i] = next_episode
-            sim.rngs[i] = seeding.np_random(seed + next_episode)[0]
+            k = next_episode
+            running[i] = k
+            sim.rngs[i] = seeding.np_random(seed + k)[0]
             next_episode += 1
             sim.reset_robots([i])
             returns[i] = 0.0
             straight[i] = sim.dist[i]
+            if observer is not None:
+                observer.episode_started(k, seed + k, sim, i)
 
         for i in range(n):
             start(i)
         obs = sim.observations()
         while any(k is not None for k in running):
-            _, reward, terminated, truncated, info = sim.step(policy(obs))
+            actions = policy(obs)
+            extras: dict[str, np.ndarray] = {}
+            if isinstance(actions, PolicyOutput):
+                actions, extras = actions
+            _, reward, terminated, truncated, info = sim.step(actions)
             returns += reward
+            if observer is not None:
+                for i, k in enumerate(running):
+                    if k is not None:
+                        row = {name: value[i] for name, value in extras.items()}
+                        observer.stepped(k, sim, i, actions[i], row, float(reward[i]))
             for i in np.flatnonzero(terminated | truncated):
                 k = running[i]
                 if k is not None:
@@ -191,6 +240,9 @@ def evaluate_policy(
                         path_length_m=float(info["path_length_m"][i]),
                         optimal_distance_m=float(straight[i]),
                     )
+                    if observer is not None:
+                        r = results[k]
+                        observer.episode_ended(k, r.outcome, r.episode_return, r.path_length_m)
                 start(i)
             obs = sim.observations()
     finally:
@@ -203,6 +255,70 @@ def evaluate_policy(
     )
 
 
+@dataclass(frozen=True)
+class CheckpointPolicy:
+    """A stored checkpoint's policy, rebuilt: the run, the checkpoint, the config it is
+    evaluated with (another world for transfer) and the learner holding the weights."""
+
+    run: Run
+    checkpoint: Checkpoint
+    config: RunConfig
+    learner: Learner
+    stochastic: bool
+
+    @property
+    def extras(self) -> dict[str, str]:
+        """The policy outputs :meth:`policy` adds with ``explain=True`` (name -> description)."""
+        if self.config.algo == "dqn":
+            return {"q_values": "Q(s, a) of every discrete action (index = action)"}
+        return {"actor_output": "The actor's tanh output in [-1, 1]^2 (before exploration noise)"}
+
+    def policy(self, *, explain: bool = False) -> Policy:
+        """The acting function; ``explain`` adds :attr:`extras` to each step (one more forward
+        pass of the policy network; the actions are those of ``learner.act`` either way)."""
+        learner, explore = self.learner, self.stochastic
+        if not explain:
+            return lambda obs: learner.act(obs, explore=explore)
+        import torch
+
+        name = next(iter(self.extras))
+        net = learner.policy
+
+        def explained(obs: np.ndarray) -> PolicyOutput:
+            actions = learner.act(obs, explore=explore)
+            with torch.inference_mode():
+                x = torch.from_numpy(np.asarray(obs, dtype=np.float32)).to(learner.device)
+                out = net(x).cpu().numpy().astype(np.float64)
+            return PolicyOutput(actions, {name: out})
+
+        return explained
+
+
+def load_checkpoint_policy(
+    store, run_ref: int | str, *, which: str = "best", world: str | None = None, stochastic: bool = False
+) -> CheckpointPolicy:
+    """Rebuild a stored checkpoint's policy. ``which`` is ``best``, ``last`` or a step;
+    ``world`` evaluates in another world than the run's (transfer); ``stochastic`` keeps the
+    exploration the run had at that step."""
+    from navrl.checkpoints import load_policy, policy_checkpoint
+    from navrl.config import RunConfig, apply_overrides, from_dict
+
+    run, checkpoint = policy_checkpoint(store, run_ref, which)
+    cfg = from_dict(RunConfig, run.config)
+    if world is not None:
+        cfg = apply_overrides(cfg, {"sim.world": world})
+    probe = NavSim(cfg.sim, 1)
+    try:
+        learner = load_policy(store, checkpoint, cfg, probe.observation_space, probe.actions.space)
+    finally:
+        probe.close()
+    if stochastic:
+        learner.step = checkpoint.step  # the exploration schedule as it was at that step
+    return CheckpointPolicy(
+        run=run, checkpoint=checkpoint, config=cfg, learner=learner, stochastic=stochastic
+    )
+
+
 def evaluate_checkpoint(
     store,
     run_ref: int | str,
@@ -212,43 +328,101 @@ def evaluate_checkpoint(
     episodes: int = 200,
     seed: int = 0,
     stochastic: bool = False,
+    record: str | Path | None = None,
 ):
     """Evaluate a stored checkpoint's policy and store the evaluation; returns (result, checkpoint).
 
     ``which`` is ``best``, ``last`` or a step. ``world`` evaluates in another world than the
     run's (transfer). ``stochastic`` keeps the exploration the run had at that step.
+    ``record`` also writes the episodes to this MCAP file (:mod:`navrl.sim.record`): the path
+    is checked before any episode runs, and the file appears only once the evaluation is
+    stored; a failure leaves neither. Recording changes no result.
     """
-    from navrl.checkpoints import load_policy_weights, make_learner
-    from navrl.config import RunConfig, apply_overrides, from_dict
-    from navrl.errors import NavrlError
-    from navrl.sim.env import NavSim
+    from contextlib import nullcontext
 
-    run = store.get_run(run_ref)
-    cfg = from_dict(RunConfig, run.config)
-    if world is not None:
-        cfg = apply_overrides(cfg, {"sim.world": world})
-    step = int(which) if which.isdigit() else which
-    if step not in ("best", "last") and not isinstance(step, int):
-        raise NavrlError(f"--checkpoint must be best, last or a step number, got '{which}'")
-    checkpoint = store.find_checkpoint(run.id, step)
-    if checkpoint.weights is None:
-        raise NavrlError(f"checkpoint at step {checkpoint.step} of run {run.id} has no policy weights")
-    probe = NavSim(cfg.sim, 1)
-    try:
-        learner = make_learner(cfg, probe.observation_space, probe.actions.space)
-    finally:
-        probe.close()
-    load_policy_weights(learner, store.load_checkpoint(checkpoint, "weights"))
-    if stochastic:
-        learner.step = checkpoint.step  # the exploration schedule as it was at that step
-    result = evaluate_policy(
-        lambda obs: learner.act(obs, explore=stochastic),
-        cfg.sim,
-        episodes=episodes,
-        seed=eval_seed(seed),
-        deterministic=not stochastic,
-    )
-    store.add_evaluation(
-        run.id, step=checkpoint.step, checkpoint=checkpoint.id, episodes=result.episodes, **result.summary()
-    )
+    from navrl.sim.record import McapRecording, TraceCollector
+
+    loaded = load_checkpoint_policy(store, run_ref, which=which, world=world, stochastic=stochastic)
+    run, checkpoint, cfg = loaded.run, loaded.checkpoint, loaded.config
+    recording = None
+    if record is not None:
+        recording = McapRecording(
+            record,
+            cfg.sim,
+            metadata={
+                "run_id": run.id,
+                "run_name": run.name,
+                "algo": run.algo,
+                "checkpoint_step": checkpoint.step,
+                "checkpoint_kind": checkpoint.kind,
+                "eval_seed": eval_seed(seed),
+                "episodes": episodes,
+                "deterministic": not stochastic,
+            },
+            extras=loaded.extras,
+        )
+    with recording if recording is not None else nullcontext():
+        result = evaluate_policy(
+            loaded.policy(explain=recording is not None),
+            cfg.sim,
+            episodes=episodes,
+            seed=eval_seed(seed),
+            deterministic=not stochastic,
+            observer=None if recording is None else TraceCollector(sink=recording.write_episode),
+        )
+        if recording is not None:
+            recording.finish()
+        store.add_evaluation(
+            run.id,
+            step=checkpoint.step,
+            checkpoint=checkpoint.id,
+            episodes=result.episodes,
+            **result.summary(),
+        )
     return result, checkpoint
+
+
+def render_checkpoint(
+    store,
+    run_ref: int | str,
+    output: str | Path,
+    *,
+    which: str = "best",
+    world: str | None = None,
+    episodes: int = 9,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Draw the trajectories of the test episodes `navrl eval` would run (same seeds,
+    deterministic policy) to a PNG; the evaluation is not stored. Returns what it drew."""
+    from navrl.errors import NavrlError
+    from navrl.sim.record import TraceCollector, output_file
+    from navrl.sim.render import MAX_PANELS, picture_summary, save_trajectories_png
+
+    loaded = load_checkpoint_policy(store, run_ref, which=which, world=world)
+    run, checkpoint, sim_config = loaded.run, loaded.checkpoint, loaded.config.sim
+    arena = get_world(sim_config.world)
+    if arena.n_random and episodes > MAX_PANELS:
+        raise NavrlError(
+            f"world '{arena.name}' changes its layout every episode, so each episode gets a panel: "
+            f"draw at most {MAX_PANELS} (--episodes)"
+        )
+    with output_file(output) as tmp:  # checks the output before any episode runs
+        collector = TraceCollector()
+        result = evaluate_policy(
+            loaded.policy(), sim_config, episodes=episodes, seed=eval_seed(seed), observer=collector
+        )
+        title = (
+            f"run {run.id} ({run.name}), checkpoint at {checkpoint.step:,} steps: "
+            f"{episodes} test episodes in {arena.name}"
+        )
+        save_trajectories_png(
+            arena, collector.traces, tmp, goal_radius_m=sim_config.task.goal_radius_m, title=title
+        )
+    return picture_summary(
+        Path(output),
+        collector.traces,
+        world=result.world,
+        run_id=run.id,
+        checkpoint_step=checkpoint.step,
+        eval_seed=eval_seed(seed),
+    )

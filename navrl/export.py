@@ -43,7 +43,7 @@ from gymnasium.utils import seeding
 from torch import nn
 
 from navrl import __version__
-from navrl.checkpoints import Learner, load_policy_weights, make_learner
+from navrl.checkpoints import Learner, load_policy, policy_checkpoint
 from navrl.config import NetworkConfig, RunConfig, from_dict, to_dict
 from navrl.errors import NavrlError
 from navrl.learners import DQN
@@ -572,10 +572,7 @@ def export_checkpoint(
         raise NavrlError(f"--format must be one of {', '.join(FORMATS)}, got '{fmt}'")
     if fmt == "onnx":
         require_onnx()
-    run = store.get_run(run_ref)
-    checkpoint = store.find_checkpoint(run.id, which)
-    if checkpoint.weights is None:
-        raise NavrlError(f"checkpoint at step {checkpoint.step} of run {run.id} has no policy weights")
+    run, checkpoint = policy_checkpoint(store, run_ref, which)
     path = output if output is not None else default_output(run.name, checkpoint.step, fmt)
     _check_output(path)
     meta_path = sidecar_path(path)
@@ -586,8 +583,7 @@ def export_checkpoint(
     try:
         temps.append(_reserve_temp(path))
         temps.append(_reserve_temp(meta_path))
-        learner = make_learner(cfg, sim.observation_space, sim.actions.space)
-        load_policy_weights(learner, store.load_checkpoint(checkpoint, "weights"))
+        learner = load_policy(store, checkpoint, cfg, sim.observation_space, sim.actions.space)
         write_exported(command_policy(learner, sim.actions), fmt, cfg, sim, temps[0])
         runner = load_exported(temps[0], fmt, cfg.algo)
         parity = check_parity(runner, learner, sim.actions, sample_observations(sim, learner))

@@ -1,4 +1,5 @@
-"""Top-down pictures of a scene with matplotlib: walls, obstacles, robot, goal, lidar, path."""
+"""Top-down pictures with matplotlib: a scene (walls, obstacles, robot, goal, lidar, path), and
+the trajectories of evaluation episodes coloured by outcome."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
@@ -13,16 +15,28 @@ matplotlib.use("Agg")  # files and arrays only: never open a window
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Polygon
 
 from navrl.errors import NavrlError
+from navrl.sim.task import OUTCOMES
 from navrl.sim.worlds import Box, Cylinder, World, layout_shapes
+
+if TYPE_CHECKING:
+    from navrl.sim.record import EpisodeTrace
 
 WALL_COLOR = "#3b3b3b"
 OBSTACLE_COLOR = "#8c6d46"
 ROBOT_COLOR = "#1f77b4"
 GOAL_COLOR = "#2ca02c"
 RAY_COLOR = "#d62728"
+OUTCOME_COLORS = {"success": "#2ca02c", "collision": "#d62728", "timeout": "#ff7f0e"}
+"""Trajectory colours by episode outcome."""
+UNKNOWN_OUTCOME_COLOR = "#7f7f7f"
+TARGET_COLOR = "#6a3d9a"
+"""Goal marks in trajectory pictures (green means success there)."""
+MAX_PANELS = 64
+"""Most episodes drawn as separate panels (worlds whose layout changes every episode)."""
 
 
 @dataclass(frozen=True)
@@ -66,14 +80,25 @@ def _box_corners(b: Box) -> np.ndarray:
     return local @ np.array([[c, s], [-s, c]]) + np.asarray(b.center_m)
 
 
-def draw(ax, snap: Snapshot, *, rays: bool = True) -> None:
-    """Draw a snapshot on matplotlib axes."""
-    n_walls = len(snap.world.walls)
-    for k, b in enumerate(snap.boxes):
+def draw_map(ax, world: World, boxes: Sequence[Box], cylinders: Sequence[Cylinder]) -> None:
+    """Draw an arena on matplotlib axes: the walls (the first len(world.walls) boxes are drawn
+    as walls) and the obstacles; the axes span the arena, in metres, with equal scales."""
+    n_walls = len(world.walls)
+    for k, b in enumerate(boxes):
         color = WALL_COLOR if k < n_walls else OBSTACLE_COLOR
         ax.add_patch(Polygon(_box_corners(b), closed=True, facecolor=color, edgecolor="none"))
-    for c in snap.cylinders:
+    for c in cylinders:
         ax.add_patch(Circle(c.center_m, c.radius_m, facecolor=OBSTACLE_COLOR, edgecolor="none"))
+    w, h = world.size_m
+    pad = 0.2
+    ax.set_xlim(-w / 2 - pad, w / 2 + pad)
+    ax.set_ylim(-h / 2 - pad, h / 2 + pad)
+    ax.set_aspect("equal")
+
+
+def draw(ax, snap: Snapshot, *, rays: bool = True) -> None:
+    """Draw a snapshot on matplotlib axes."""
+    draw_map(ax, snap.world, snap.boxes, snap.cylinders)
     x, y, yaw = snap.robot
     if rays:
         theta = yaw + snap.beam_angles_rad
@@ -90,11 +115,6 @@ def draw(ax, snap: Snapshot, *, rays: bool = True) -> None:
     ax.add_patch(Circle((x, y), snap.robot_radius_m, facecolor=ROBOT_COLOR, edgecolor="black", zorder=4))
     r = snap.robot_radius_m
     ax.plot([x, x + r * math.cos(yaw)], [y, y + r * math.sin(yaw)], color="white", linewidth=2, zorder=5)
-    w, h = snap.world.size_m
-    pad = 0.2
-    ax.set_xlim(-w / 2 - pad, w / 2 + pad)
-    ax.set_ylim(-h / 2 - pad, h / 2 + pad)
-    ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
 
@@ -120,10 +140,9 @@ def render_rgb(snap: Snapshot) -> np.ndarray:
         plt.close(fig)
 
 
-def save_png(snap: Snapshot, path: str | Path, *, title: str | None = None) -> Path:
-    """Write the snapshot to a PNG file; a path that cannot be written is a NavrlError."""
+def _save_png(fig, path: str | Path) -> Path:
+    """Write a figure to a PNG file and close it; a path that cannot be written is a NavrlError."""
     out = Path(path)
-    fig = figure(snap, title=title)
     try:
         fig.savefig(out, format="png")
     except OSError as exc:
@@ -131,3 +150,141 @@ def save_png(snap: Snapshot, path: str | Path, *, title: str | None = None) -> P
     finally:
         plt.close(fig)
     return out
+
+
+def save_png(snap: Snapshot, path: str | Path, *, title: str | None = None) -> Path:
+    """Write the snapshot to a PNG file; a path that cannot be written is a NavrlError."""
+    return _save_png(figure(snap, title=title), path)
+
+
+# ---------------------------------------------------------------------------------------
+# Trajectories of evaluation episodes
+# ---------------------------------------------------------------------------------------
+
+
+def needs_panels(traces: Sequence[EpisodeTrace]) -> bool:
+    """Whether the episodes have different obstacles (a world re-drawn every episode): then
+    each gets its own panel; otherwise all share one map."""
+    first = traces[0]
+    return any(t.boxes != first.boxes or t.cylinders != first.cylinders for t in traces[1:])
+
+
+def _outcome_color(outcome: str) -> str:
+    return OUTCOME_COLORS.get(outcome, UNKNOWN_OUTCOME_COLOR)
+
+
+def draw_trajectory(ax, trace: EpisodeTrace, *, goal_radius_m: float, marker_size: float = 7.0) -> None:
+    """One episode's path in its outcome's colour, its start (white dot), goal (star, with the
+    goal radius) and where it ended: × for a collision, a square for a timeout."""
+    color = _outcome_color(trace.outcome)
+    xy = trace.poses[:, :2]
+    ax.add_patch(Circle(trace.goal_m, goal_radius_m, facecolor=TARGET_COLOR, alpha=0.15, edgecolor="none"))
+    ax.plot(xy[:, 0], xy[:, 1], color=color, linewidth=1.4, alpha=0.85, zorder=3)
+    ax.plot(
+        *xy[0], marker="o", color="white", markeredgecolor="black", markersize=marker_size * 0.7, zorder=4
+    )
+    ax.plot(*trace.goal_m, marker="*", color=TARGET_COLOR, markersize=marker_size * 1.4, zorder=4)
+    if trace.outcome == "collision":
+        ax.plot(*xy[-1], marker="x", color=color, markersize=marker_size, markeredgewidth=2, zorder=5)
+    elif trace.outcome == "timeout":
+        ax.plot(*xy[-1], marker="s", color=color, markersize=marker_size * 0.6, zorder=5)
+
+
+def _legend_handles(traces: Sequence[EpisodeTrace]) -> list[Line2D]:
+    counts = {o: sum(t.outcome == o for t in traces) for o in OUTCOMES}
+    handles = [
+        Line2D([0], [0], color=OUTCOME_COLORS[o], linewidth=2.5, label=f"{o} ({counts[o]})") for o in OUTCOMES
+    ]
+    other = len(traces) - sum(counts.values())
+    if other:
+        handles.append(
+            Line2D([0], [0], color=UNKNOWN_OUTCOME_COLOR, linewidth=2.5, label=f"unfinished ({other})")
+        )
+    handles.append(
+        Line2D([0], [0], marker="o", color="white", markeredgecolor="black", linestyle="none", label="start")
+    )
+    handles.append(
+        Line2D([0], [0], marker="*", color=TARGET_COLOR, markersize=10, linestyle="none", label="goal")
+    )
+    return handles
+
+
+def trajectories_figure(
+    world: World, traces: Sequence[EpisodeTrace], *, goal_radius_m: float, title: str, dpi: int = 100
+):
+    """A matplotlib Figure of evaluation episodes over the map (the caller closes it): one
+    map with every path when the layout is fixed, else one small panel per episode."""
+    if not traces:
+        raise NavrlError("no episodes to draw")
+    if len(traces) > MAX_PANELS and needs_panels(traces):
+        raise NavrlError(
+            f"world '{world.name}' changes its layout every episode, so each episode gets a panel: "
+            f"draw at most {MAX_PANELS} (--episodes)"
+        )
+    w, h = world.size_m
+    handles = _legend_handles(traces)
+    if not needs_panels(traces):
+        scale = 6.0 / max(w, h)
+        fig, ax = plt.subplots(figsize=(max(3.0, w * scale) + 2.6, max(3.0, h * scale) + 0.8), dpi=dpi)
+        draw_map(ax, world, [*world.walls, *traces[0].boxes], traces[0].cylinders)
+        for trace in traces:
+            draw_trajectory(ax, trace, goal_radius_m=goal_radius_m)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_title(title, fontsize=10)
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
+        fig.tight_layout()
+        return fig
+    cols = math.ceil(math.sqrt(len(traces)))
+    rows = math.ceil(len(traces) / cols)
+    side = 2.4
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(cols * side, rows * side * h / w + 1.2), dpi=dpi, squeeze=False
+    )
+    for ax in axes.ravel():
+        ax.set_axis_off()
+    for ax, trace in zip(axes.ravel(), traces, strict=False):
+        draw_map(ax, world, [*world.walls, *trace.boxes], trace.cylinders)
+        draw_trajectory(ax, trace, goal_radius_m=goal_radius_m, marker_size=5.0)
+        ax.set_title(f"#{trace.index}: {trace.outcome}", fontsize=8, color=_outcome_color(trace.outcome))
+    fig.suptitle(title, fontsize=10)
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), frameon=False, fontsize=8)
+    fig.tight_layout(rect=(0, 0.06, 1, 0.97))
+    return fig
+
+
+def save_trajectories_png(
+    world: World, traces: Sequence[EpisodeTrace], path: str | Path, *, goal_radius_m: float, title: str
+) -> Path:
+    """Write :func:`trajectories_figure` to a PNG file; a path that cannot be written is a NavrlError."""
+    return _save_png(trajectories_figure(world, traces, goal_radius_m=goal_radius_m, title=title), path)
+
+
+def picture_summary(output: Path, traces: Sequence[EpisodeTrace], **more: Any) -> dict[str, Any]:
+    """What a trajectory picture shows, as plain data (for the CLI)."""
+    return {
+        "output": str(output),
+        "episodes": len(traces),
+        "layout": "panels" if needs_panels(traces) else "overlay",
+        "counts": {o: sum(t.outcome == o for t in traces) for o in OUTCOMES},
+        **more,
+    }
+
+
+def render_recording(recording: str | Path, output: str | Path, *, episodes: int = 9) -> dict[str, Any]:
+    """Draw the first ``episodes`` episodes of a recording (navrl eval --record) to a PNG.
+
+    The output's directory is checked first; the PNG appears only when complete.
+    """
+    from navrl.sim.record import output_file, read_recording
+
+    with output_file(output) as tmp:
+        rec = read_recording(recording)
+        traces = rec.traces[:episodes]
+        meta = rec.metadata
+        run = f"run {meta['run_id']} ({meta.get('run_name', '?')})" if "run_id" in meta else str(recording)
+        step = f", checkpoint at {int(meta['checkpoint_step']):,} steps" if "checkpoint_step" in meta else ""
+        shown = f"{len(traces)} of {len(rec.traces)}" if len(traces) < len(rec.traces) else f"{len(traces)}"
+        title = f"{run}{step}: {shown} episodes in {rec.world.name}"
+        save_trajectories_png(rec.world, traces, tmp, goal_radius_m=rec.goal_radius_m, title=title)
+    return picture_summary(Path(output), traces, world=rec.world.name, recorded_episodes=len(rec.traces))

@@ -1,0 +1,383 @@
+"""Recording evaluations to MCAP (navrl eval --record) and drawing trajectories (navrl render)."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from navrl.config import SimConfig, apply_overrides
+from navrl.evaluate import eval_seed, evaluate_policy
+from navrl.sim.record import EPISODE_GAP_S, EpisodeTrace, TraceCollector
+from navrl.sim.render import OUTCOME_COLORS
+from navrl.store import Store
+from tests.test_train_cli import FAST, cli
+
+FOXGLOVE = {
+    "/scene": "foxglove.SceneUpdate",
+    "/path": "foxglove.SceneUpdate",
+    "/tf": "foxglove.FrameTransform",
+    "/pose": "foxglove.PoseInFrame",
+    "/scan": "foxglove.LaserScan",
+    "/navrl/step": "navrl.Step",
+}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict[str, str]:
+    """A tiny dqn run in boxes (layout re-drawn every episode) and a td3 run in pillars (fixed)."""
+    root = tmp_path_factory.mktemp("runs")
+    (root / "fast.toml").write_text(FAST)
+    db = str(root / "runs.db")
+    for algo, world in (("dqn", "boxes"), ("td3", "pillars")):
+        code, out = cli(
+            "train",
+            "--algo",
+            algo,
+            "--world",
+            world,
+            "--steps",
+            "1000",
+            "--name",
+            algo,
+            "--config",
+            str(root / "fast.toml"),
+            "--store",
+            db,
+        )
+        assert code == 0, out
+    return {"db": db}
+
+
+# -- a small checker for the schema documents: required fields, types, bounds ---------------
+
+_TYPES: dict[str, Any] = {
+    "object": dict,
+    "array": list,
+    "string": str,
+    "boolean": bool,
+    "integer": int,
+    "number": (int, float),
+}
+
+
+def violations(value: Any, schema: dict[str, Any], where: str = "$") -> list[str]:
+    kind = schema.get("type")
+    wrong = kind is not None and (
+        not isinstance(value, _TYPES[kind]) or (kind in ("integer", "number") and isinstance(value, bool))
+    )
+    if wrong:
+        return [f"{where}: expected {kind}, got {type(value).__name__}"]
+    found = []
+    if "minimum" in schema and value < schema["minimum"]:
+        found.append(f"{where}: {value} < {schema['minimum']}")
+    if "maximum" in schema and value > schema["maximum"]:
+        found.append(f"{where}: {value} > {schema['maximum']}")
+    if kind == "object":
+        found += [f"{where}.{key}: missing" for key in schema.get("required", []) if key not in value]
+        for key, sub in schema.get("properties", {}).items():
+            if key in value:
+                found += violations(value[key], sub, f"{where}.{key}")
+    if kind == "array":
+        for i, item in enumerate(value):
+            found += violations(item, schema["items"], f"{where}[{i}]")
+    return found
+
+
+def test_the_schema_checker_finds_missing_and_mistyped_fields() -> None:
+    from navrl.sim.record import LASER_SCAN_SCHEMA, step_schema
+
+    scan = {
+        "timestamp": {"sec": 1, "nsec": 5},
+        "frame_id": "base_link",
+        "pose": {"position": {"x": 0, "y": 0, "z": 0.25}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
+        "start_angle": -3.14,
+        "end_angle": 3.0,
+        "ranges": [1.0, 2.5],
+        "intensities": [],
+    }
+    assert violations(scan, LASER_SCAN_SCHEMA) == []
+    broken = {**scan, "ranges": [1.0, "far"], "timestamp": {"sec": 1}}
+    del broken["frame_id"]
+    assert sorted(violations(broken, LASER_SCAN_SCHEMA)) == [
+        "$.frame_id: missing",
+        "$.ranges[1]: expected number, got str",
+        "$.timestamp.nsec: missing",
+    ]
+    schema = step_schema("discrete", {"q_values": "Q"})
+    assert "q_values" in schema["required"] and schema["properties"]["action"]["type"] == "integer"
+    assert "outcome" not in schema["required"] and "outcome" in schema["properties"]
+
+
+def _strict_json(data: bytes) -> Any:
+    def refuse(name: str) -> None:
+        raise ValueError(f"{name} is not JSON")
+
+    return json.loads(data, parse_constant=refuse)
+
+
+def read_back(path: Path) -> dict[str, Any]:
+    """Every channel, schema, message and the metadata of a recording, checked as it is read."""
+    with path.open("rb") as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()
+        assert summary is not None and summary.chunk_indexes
+        assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+        channels = {}
+        for channel in summary.channels.values():
+            schema = summary.schemas[channel.schema_id]
+            assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+            document = json.loads(schema.data)
+            assert document["title"] == schema.name and document["type"] == "object"
+            channels[channel.topic] = (schema.name, document)
+        assert {topic: name for topic, (name, _) in channels.items()} == FOXGLOVE
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        messages: dict[str, list[tuple[int, dict]]] = {topic: [] for topic in channels}
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            assert message.log_time == message.publish_time
+            data = _strict_json(message.data)
+            problems = violations(data, channels[channel.topic][1])
+            assert not problems, (channel.topic, problems[:5])
+            messages[channel.topic].append((message.log_time, data))
+    return {"metadata": metadata["navrl"], "messages": messages}
+
+
+def _eval(db: str, run: str, *extra: str) -> dict[str, Any]:
+    code, out = cli("eval", run, "--episodes", "5", "--checkpoint", "last", "--store", db, "--json", *extra)
+    assert code == 0, out
+    return json.loads(out)
+
+
+@pytest.mark.parametrize(("run", "extra_name", "width"), [("dqn", "q_values", 7), ("td3", "actor_output", 2)])
+def test_a_recording_holds_exactly_the_evaluated_episodes(
+    runs: dict[str, str], tmp_path: Path, run: str, extra_name: str, width: int
+) -> None:
+    db = runs["db"]
+    plain = _eval(db, run)
+    path = tmp_path / f"{run}.mcap"
+    recorded = _eval(db, run, "--record", str(path))
+    assert recorded.pop("record") == {"path": str(path), "bytes": path.stat().st_size}
+    assert recorded == plain  # recording changes no result
+    assert [p.name for p in tmp_path.iterdir()] == [path.name]  # no temporary file left behind
+
+    with Store.open(db) as st:
+        stored = st.episodes(st.list_evaluations(run)[-1])
+    back = read_back(path)
+    meta = back["metadata"]
+    assert meta["run_name"] == run and meta["checkpoint_step"] == "1000" and meta["navrl_version"]
+    assert meta["world"] == ("boxes" if run == "dqn" else "pillars")
+    sim = apply_overrides(SimConfig(), {"world": meta["world"]})
+    dt_ns = round(sim.robot.control_period_s * 1e9)
+
+    msgs = back["messages"]
+    scenes = msgs["/scene"]
+    assert len(scenes) == len(stored) == 5
+    for _, scene in scenes:
+        assert scene["deletions"][0]["type"] == 1  # the previous episode's entities go away
+        assert {"walls", "obstacles", "goal", "robot"} <= {e["id"] for e in scene["entities"]}
+    steps: dict[int, list[tuple[int, dict]]] = {}
+    for t, step in msgs["/navrl/step"]:
+        steps.setdefault(step["episode"], []).append((t, step))
+    assert sorted(steps) == list(range(len(stored)))
+    starts = [t for t, _ in scenes]
+    assert starts == sorted(starts) and starts[0] == 0
+    tf_times = [t for t, _ in msgs["/tf"]]
+    for k, episode in enumerate(stored):
+        rows = steps[k]
+        t0 = starts[k]
+        assert [t for t, _ in rows] == [t0 + j * dt_ns for j in range(1, episode.steps + 1)]
+        assert [s["step"] for _, s in rows] == list(range(1, episode.steps + 1))
+        last = rows[-1][1]
+        assert last["done"] and not any(s["done"] for _, s in rows[:-1])
+        assert last["seed"] == episode.seed == eval_seed(0) + k
+        assert last["outcome"] == episode.outcome
+        assert last["episode_return"] == pytest.approx(episode.episode_return, abs=1e-9)
+        assert last["path_length_m"] == pytest.approx(episode.path_length_m, abs=1e-9)
+        assert sum(s["reward"] for _, s in rows) == pytest.approx(episode.episode_return, abs=1e-6)
+        assert all(len(s[extra_name]) == width for _, s in rows)
+        end = t0 + episode.steps * dt_ns
+        assert [t for t in tf_times if t0 <= t <= end] == [t0 + j * dt_ns for j in range(episode.steps + 1)]
+        if k + 1 < len(stored):
+            assert starts[k + 1] == end + round(EPISODE_GAP_S * 1e9)
+    for _, scan in msgs["/scan"]:
+        assert scan["frame_id"] == "base_link" and len(scan["ranges"]) == sim.lidar.n_beams
+        assert min(scan["ranges"]) >= 0.0 and max(scan["ranges"]) <= sim.lidar.max_range_m
+    assert len(msgs["/scan"]) == len(msgs["/tf"]) == len(msgs["/pose"]) == sum(e.steps + 1 for e in stored)
+    tf = msgs["/tf"][0][1]
+    assert (tf["parent_frame_id"], tf["child_frame_id"]) == ("world", "base_link")
+    q = tf["rotation"]
+    assert q["x"] ** 2 + q["y"] ** 2 + q["z"] ** 2 + q["w"] ** 2 == pytest.approx(1.0, abs=1e-5)
+
+
+def test_recording_a_stochastic_evaluation_changes_nothing(runs: dict[str, str], tmp_path: Path) -> None:
+    plain = _eval(runs["db"], "dqn", "--stochastic")
+    recorded = _eval(runs["db"], "dqn", "--stochastic", "--record", str(tmp_path / "s.mcap"))
+    recorded.pop("record")
+    assert recorded == plain
+
+
+def test_episodes_are_collected_in_index_order_whichever_robot_ends_first() -> None:
+    from navrl.sim import NavEnv
+    from tests.test_evaluate import heading_policy
+
+    cfg = apply_overrides(SimConfig(), {"world": "empty"})
+    policy = heading_policy(NavEnv(world="empty").obs_layout)
+    kept: list[EpisodeTrace] = []
+    collector = TraceCollector(sink=kept.append)
+    seen = evaluate_policy(policy, cfg, episodes=7, seed=eval_seed(2), parallel=3, observer=collector)
+    plain = evaluate_policy(policy, cfg, episodes=7, seed=eval_seed(2), parallel=3)
+    assert seen.summary() == plain.summary() and seen.episodes == plain.episodes
+    assert [trace.index for trace in kept] == list(range(7))  # robots finish out of order
+    for trace, episode in zip(kept, plain.episodes, strict=True):
+        assert trace.seed == episode.seed and trace.outcome == episode.outcome
+        assert trace.steps == episode.steps and len(trace.ranges_m) == episode.steps + 1
+        assert float(np.sum(trace.rewards)) == pytest.approx(episode.episode_return)
+        assert np.hypot(*np.diff(trace.poses[:, :2], axis=0).T).sum() == pytest.approx(
+            episode.path_length_m, rel=1e-6
+        )
+
+
+# -- navrl render ------------------------------------------------------------------------------
+
+
+def _has_color(image: np.ndarray, hex_color: str, tol: float = 0.04) -> bool:
+    rgb = np.array([int(hex_color[i : i + 2], 16) / 255 for i in (1, 3, 5)])
+    return bool((np.abs(image[..., :3] - rgb).max(axis=-1) < tol).any())
+
+
+def _check_png(path: Path, counts: dict[str, int]) -> None:
+    from matplotlib.image import imread
+
+    image = imread(path)
+    assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100
+    for outcome, n in counts.items():
+        if n:
+            assert _has_color(image, OUTCOME_COLORS[outcome]), outcome
+
+
+def test_render_a_run_and_a_recording(runs: dict[str, str], tmp_path: Path) -> None:
+    db = runs["db"]
+    with Store.open(db) as st:
+        before = len(st.list_evaluations("dqn"))
+    code, out = cli(
+        "render", "dqn", "-o", str(tmp_path / "dqn.png"), "--episodes", "4", "--store", db, "--json"
+    )
+    assert code == 0, out
+    summary = json.loads(out)
+    assert summary["layout"] == "panels" and summary["episodes"] == 4 and sum(summary["counts"].values()) == 4
+    _check_png(tmp_path / "dqn.png", summary["counts"])
+    with Store.open(db) as st:
+        assert len(st.list_evaluations("dqn")) == before  # render stores nothing
+
+    recording = tmp_path / "td3.mcap"
+    _eval(db, "td3", "--record", str(recording))
+    code, out = cli("render", str(recording), "-o", str(tmp_path / "td3.png"), "--json")
+    assert code == 0, out
+    summary = json.loads(out)
+    assert summary["layout"] == "overlay" and summary["episodes"] == 5 and summary["world"] == "pillars"
+    _check_png(tmp_path / "td3.png", summary["counts"])
+    code, out = cli("render", str(recording), "-o", str(tmp_path / "two.png"), "--episodes", "2")
+    assert code == 0 and "wrote" in out and "2 episodes in pillars" in out
+
+
+# -- bad input -------------------------------------------------------------------------------
+
+
+def _unwritable_dir(tmp_path: Path) -> Path:
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    if not _cannot_create_in(ro):  # root ignores permissions: try a read-only system directory
+        if os.path.isdir("/sys") and _cannot_create_in(Path("/sys")):
+            return Path("/sys")
+        pytest.skip("no unwritable directory for this user")
+    return ro
+
+
+def _cannot_create_in(directory: Path) -> bool:
+    probe = directory / ".navrl-probe"
+    try:
+        probe.touch()
+    except OSError:
+        return True
+    probe.unlink()
+    return False
+
+
+@pytest.mark.parametrize("where", ["missing", "file", "readonly"])
+def test_an_unwritable_record_path_fails_first_and_stores_nothing(
+    runs: dict[str, str], tmp_path: Path, where: str
+) -> None:
+    db = runs["db"]
+    if where == "missing":
+        target = tmp_path / "nowhere" / "ep.mcap"
+    elif where == "file":
+        (tmp_path / "plain").write_text("x")
+        target = tmp_path / "plain" / "ep.mcap"
+    else:
+        target = _unwritable_dir(tmp_path) / "ep.mcap"
+    with Store.open(db) as st:
+        before = len(st.list_evaluations("dqn"))
+    code, out = cli("eval", "dqn", "--episodes", "2", "--record", str(target), "--store", db)
+    assert code == 1, out
+    assert "cannot write" in out and "Traceback" not in out and len(out.strip().splitlines()) == 1
+    assert not target.exists()
+    with Store.open(db) as st:
+        assert len(st.list_evaluations("dqn")) == before
+    if target.parent.is_dir() and target.parent != Path("/sys"):
+        assert not any(p.name.endswith(".part") for p in target.parent.iterdir())
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (None, "does not exist"),
+        (b"definitely not an mcap file", "cannot read"),
+        (b"\x89MCAP0\r\n" + b"\x00" * 40, "cannot read"),
+    ],
+)
+def test_render_refuses_a_missing_or_broken_recording(
+    tmp_path: Path, make: bytes | None, message: str
+) -> None:
+    path = tmp_path / "in.mcap"
+    if make is not None:
+        path.write_bytes(make)
+    code, out = cli("render", str(path), "-o", str(tmp_path / "out.png"))
+    assert code == 1, out
+    assert message in out and "Traceback" not in out and len(out.strip().splitlines()) == 1
+    assert not (tmp_path / "out.png").exists()
+    assert [p.name for p in tmp_path.iterdir()] == ([] if make is None else ["in.mcap"])
+
+
+def test_render_refuses_an_unknown_run_and_run_options_for_a_recording(
+    runs: dict[str, str], tmp_path: Path
+) -> None:
+    code, out = cli("render", "nobody", "-o", str(tmp_path / "x.png"), "--store", runs["db"])
+    assert code == 1 and "nobody" in out and len(out.strip().splitlines()) == 1
+    code, out = cli("render", "x.mcap", "-o", str(tmp_path / "x.png"), "--world", "maze")
+    assert code == 1 and "--world" in out and len(out.strip().splitlines()) == 1
+
+
+def test_a_failure_after_the_episodes_leaves_no_file_and_no_evaluation(
+    runs: dict[str, str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from navrl.errors import NavrlError
+    from navrl.evaluate import evaluate_checkpoint
+
+    def refuse(*args: Any, **kwargs: Any) -> None:
+        raise NavrlError("the store is busy")
+
+    target = tmp_path / "ep.mcap"
+    with Store.open(runs["db"]) as st:
+        before = len(st.list_evaluations("dqn"))
+        monkeypatch.setattr(st, "add_evaluation", refuse)
+        with pytest.raises(NavrlError, match="busy"):
+            evaluate_checkpoint(st, "dqn", which="last", episodes=2, record=target)
+        monkeypatch.undo()
+        assert len(st.list_evaluations("dqn")) == before
+    assert list(tmp_path.iterdir()) == []
