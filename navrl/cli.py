@@ -730,7 +730,6 @@ def runs_delete(
     console.print(f"deleted run {run.id} ({escape(run.name)})", highlight=False)
 
 
-
 # -- navrl compare ------------------------------------------------------------------------
 
 
