@@ -67,6 +67,10 @@ _TYPES: dict[str, Any] = {
 
 
 def violations(value: Any, schema: dict[str, Any], where: str = "$") -> list[str]:
+    if "oneOf" in schema:  # an enum as Foxglove writes one: numeric constants
+        constants = [alternative["const"] for alternative in schema["oneOf"]]
+        ok = isinstance(value, int) and not isinstance(value, bool) and value in constants
+        return [] if ok else [f"{where}: {value!r} is not one of {constants}"]
     kind = schema.get("type")
     wrong = kind is not None and (
         not isinstance(value, _TYPES[kind]) or (kind in ("integer", "number") and isinstance(value, bool))
@@ -90,7 +94,7 @@ def violations(value: Any, schema: dict[str, Any], where: str = "$") -> list[str
 
 
 def test_the_schema_checker_finds_missing_and_mistyped_fields() -> None:
-    from navrl.sim.record import LASER_SCAN_SCHEMA, step_schema
+    from navrl.sim.record import LASER_SCAN_SCHEMA, SCENE_UPDATE_SCHEMA, step_schema
 
     scan = {
         "timestamp": {"sec": 1, "nsec": 5},
@@ -109,6 +113,11 @@ def test_the_schema_checker_finds_missing_and_mistyped_fields() -> None:
         "$.ranges[1]: expected number, got str",
         "$.timestamp.nsec: missing",
     ]
+    deletion = SCENE_UPDATE_SCHEMA["properties"]["deletions"]["items"]
+    delete_all = {"timestamp": {"sec": 0, "nsec": 0}, "type": 1, "id": ""}
+    assert violations(delete_all, deletion) == []
+    assert violations({**delete_all, "type": 2}, deletion) == ["$.type: 2 is not one of [0, 1]"]
+    assert violations({**delete_all, "type": True}, deletion) == ["$.type: True is not one of [0, 1]"]
     schema = step_schema("discrete", {"q_values": "Q"})
     assert "q_values" in schema["required"] and schema["properties"]["action"]["type"] == "integer"
     assert "outcome" not in schema["required"] and "outcome" in schema["properties"]

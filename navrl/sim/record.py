@@ -103,6 +103,12 @@ def _array(items: dict[str, Any]) -> dict[str, Any]:
     return {"type": "array", "items": items}
 
 
+def _enum(title: str, *names: str) -> dict[str, Any]:
+    """An enum as Foxglove's schemas write one: ``oneOf`` numeric constants 0, 1, … with their
+    names (Foxglove turns them into the named constants its panels show)."""
+    return {"title": title, "oneOf": [{"title": name, "const": i} for i, name in enumerate(names)]}
+
+
 _TIME = _object(
     "time",
     {
@@ -139,12 +145,7 @@ _CYLINDER = _object(
 _LINE = _object(
     "foxglove.LinePrimitive",
     {
-        "type": {
-            "type": "integer",
-            "minimum": 0,
-            "maximum": 2,
-            "description": "0 LINE_STRIP, 1 LINE_LOOP, 2 LINE_LIST",
-        },
+        "type": _enum("foxglove.LineType", "LINE_STRIP", "LINE_LOOP", "LINE_LIST"),
         "pose": _POSE,
         "thickness": _NUMBER,
         "scale_invariant": _BOOLEAN,
@@ -213,7 +214,7 @@ _DELETION = _object(
     "foxglove.SceneEntityDeletion",
     {
         "timestamp": _TIME,
-        "type": {"type": "integer", "minimum": 0, "maximum": 1, "description": "0 MATCHING_ID, 1 ALL"},
+        "type": _enum("foxglove.SceneEntityDeletionType", "MATCHING_ID", "ALL"),
         "id": _STRING,
     },
 )
