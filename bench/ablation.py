@@ -49,8 +49,20 @@ def existing(store: str) -> dict[str, dict]:
         return {}
 
 
-def one(variant: str, seed: int, args: argparse.Namespace, done: dict[str, dict]) -> str:
+def one(variant: str, seed: int, args: argparse.Namespace, done: dict[str, dict]) -> str | None:
+    """Train (or finish) and evaluate one run; its name, or None when a command failed."""
     name = f"ablation-{variant}-s{seed}"
+    try:
+        train_and_eval(name, variant, seed, args, done)
+    except SystemExit as failed:
+        print(f"  {name}: {failed}", flush=True)
+        return None
+    return name
+
+
+def train_and_eval(
+    name: str, variant: str, seed: int, args: argparse.Namespace, done: dict[str, dict]
+) -> None:
     if name not in done:
         train = ["train", "--algo", "dqn", "--world", args.world, "--steps", str(args.steps)]
         train += ["--seed", str(seed), "--name", name, "--store", args.store, *VARIANTS[variant]]
@@ -63,7 +75,6 @@ def one(variant: str, seed: int, args: argparse.Namespace, done: dict[str, dict]
         navrl("resume", name, "--store", args.store)
     ev = navrl("eval", name, "--episodes", str(args.episodes), "--store", args.store)
     print(f"  {name}: test success {ev['success_rate']:.1%}", flush=True)
-    return name
 
 
 def main() -> None:
@@ -83,6 +94,8 @@ def main() -> None:
     jobs = [(v, s) for s in args.seeds for v in args.variants]
     with ThreadPoolExecutor(args.parallel) as pool:
         names = list(pool.map(lambda job: one(*job, args, done), jobs))
+    if None in names:
+        raise SystemExit("some runs failed (see above); run the script again to retry them")
     compare = ["compare", *names, "--store", args.store]  # groups: same config but the seed
     print("\n$ navrl " + " ".join(compare), flush=True)
     print(navrl(*compare, json_out=False))
