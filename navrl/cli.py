@@ -748,7 +748,7 @@ def _print_comparison(c) -> None:
     m = c.metric
     gid = {g.label: f"G{i + 1}" for i, g in enumerate(c.groups)}
     runs = Table("id", title="runs")
-    runs.add_column("name", min_width=min(28, max(len(r.run.name) for r in c.runs)))
+    runs.add_column("name", min_width=min(28, max(len(r.run.name) for r in c.runs)), overflow="fold")
     runs.add_column("group")
     runs.add_column("algo, world", no_wrap=True)
     for head in ("seed", "steps", "wall", "sps"):
@@ -783,15 +783,18 @@ def _print_comparison(c) -> None:
             table.add_row(str(r.run.id), *(escape(json.dumps(flat.get(k))) for k in c.differing))
         console.print(table)
     better = "higher" if c.higher_is_better else "lower"
-    groups = Table(
-        "group", "settings", "seeds", f"IQM {m} [95% CI]", "mean ± SE", title=f"groups ({better} is better)"
-    )
+    groups = Table("group", title=f"groups ({better} is better)")
+    widest = max(len(part) for g in c.groups for part in g.label.split(" "))
+    # The settings that tell the groups apart, one per line: never cut short.
+    groups.add_column("settings", overflow="fold", min_width=min(40, widest))
+    for head in ("seeds", f"IQM {m} [95% CI]", "mean ± SE"):
+        groups.add_column(head)
     for g in c.groups:
         lo, hi = g.iqm_ci
         se = "" if math.isnan(g.se) else f" ± {_fmt(m, g.se)}"
         groups.add_row(
             gid[g.label],
-            escape(g.label),
+            escape(g.label).replace(" ", "\n"),
             str(len(g.runs)),
             f"{_fmt(m, g.iqm)} [{_fmt(m, lo)}, {_fmt(m, hi)}]",
             f"{_fmt(m, g.mean)}{se}",
