@@ -99,6 +99,7 @@ def main() -> None:
     compare = ["compare", *names, "--store", args.store]  # groups: same config but the seed
     print("\n$ navrl " + " ".join(compare), flush=True)
     print(navrl(*compare, json_out=False))
+    print(navrl(*compare, "--markdown", json_out=False))
 
 
 if __name__ == "__main__":

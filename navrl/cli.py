@@ -733,20 +733,14 @@ def runs_delete(
 # -- navrl compare ------------------------------------------------------------------------
 
 
-def _fmt(metric: str, value: float | None) -> str:
-    if value is None or math.isnan(value):
-        return "-"
-    return (
-        f"{value:.1%}" if metric.endswith("_rate") else f"{value:.3f}" if metric == "spl" else f"{value:.2f}"
-    )
-
-
 def _print_comparison(c) -> None:
     """The tables of `navrl compare`: runs, the settings that differ, groups, pairs."""
+    from navrl.compare import format_value as _fmt
+    from navrl.compare import group_ids
     from navrl.config import flatten
 
     m = c.metric
-    gid = {g.label: f"G{i + 1}" for i, g in enumerate(c.groups)}
+    gid = group_ids(c)
     runs = Table("id", title="runs")
     runs.add_column("name", min_width=min(28, max(len(r.run.name) for r in c.runs)), overflow="fold")
     runs.add_column("group")
@@ -855,6 +849,9 @@ def compare(
     plot: Annotated[
         Path | None, typer.Option("--plot", help="Write learning curves and a bar chart per group (PNG).")
     ] = None,
+    markdown: Annotated[
+        bool, typer.Option("--markdown", help="Print the group and pair tables as markdown.")
+    ] = False,
     store: StoreOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
@@ -870,6 +867,10 @@ def compare(
             plot_comparison(result, plot)
     if as_json:
         print_json(result.to_dict() | {"plot": None if plot is None else str(plot)})
+    elif markdown:
+        from navrl.compare import to_markdown
+
+        typer.echo(to_markdown(result))
     else:
         _print_comparison(result)
         if plot is not None:

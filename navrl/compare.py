@@ -182,6 +182,54 @@ class Comparison:
         }
 
 
+def format_value(metric: str, value: float | None) -> str:
+    """A metric's value as the tables print it: rates in %, SPL to 3 places, the rest to 2."""
+    if value is None or math.isnan(value):
+        return "-"
+    if metric.endswith("_rate"):
+        return f"{value:.1%}"
+    return f"{value:.3f}" if metric == "spl" else f"{value:.2f}"
+
+
+def group_ids(comparison: Comparison) -> dict[str, str]:
+    """Short names of the groups, in order: G1, G2, ... (the plot uses them too)."""
+    return {g.label: f"G{i + 1}" for i, g in enumerate(comparison.groups)}
+
+
+def to_markdown(comparison: Comparison) -> str:
+    """The group and pair tables as GitHub markdown (for a README or a paper's notes)."""
+    c, m = comparison, comparison.metric
+    gid = group_ids(c)
+    better = "higher" if c.higher_is_better else "lower"
+    lines = [
+        f"| group | settings | seeds | IQM {m} [95% CI] | mean ± SE |",
+        "|---|---|---:|---|---|",
+    ]
+    for g in c.groups:
+        lo, hi = g.iqm_ci
+        se = "" if math.isnan(g.se) else f" ± {format_value(m, g.se)}"
+        settings = " ".join(f"`{part}`" for part in g.label.split(" "))
+        lines.append(
+            f"| {gid[g.label]} | {settings} | {len(g.runs)} | {format_value(m, g.iqm)} "
+            f"[{format_value(m, lo)}, {format_value(m, hi)}] | {format_value(m, g.mean)}{se} |"
+        )
+    if c.pairs:
+        lines += ["", "| A | B | P(A better than B) [95% CI] | Mann–Whitney p |", "|---|---|---|---:|"]
+        for p in c.pairs:
+            imp = p.improvement
+            lines.append(
+                f"| {gid[p.a]} | {gid[p.b]} | {imp.probability:.2f} [{imp.ci[0]:.2f}, {imp.ci[1]:.2f}] "
+                f"| {imp.p_value:.3f} |"
+            )
+    episodes = sorted({r.scored_by.episodes for r in c.runs})
+    lines += [
+        "",
+        f"{m} of each run's {c.source} evaluation ({'/'.join(map(str, episodes))} episodes), "
+        f"{len(c.runs)} runs; {better} is better.",
+    ]
+    return "\n".join(lines)
+
+
 # -- choosing runs ------------------------------------------------------------------------
 
 
@@ -488,7 +536,7 @@ def plot(comparison: Comparison, path: str | Path) -> Path:
     left.set_title("learning curves: mean and 95% bootstrap CI")
     left.grid(alpha=0.3)
     left.legend(fontsize=7, loc="best")
-    right.set_xticks(range(len(comparison.groups)), [f"G{i + 1}" for i in range(len(comparison.groups))])
+    right.set_xticks(range(len(comparison.groups)), list(group_ids(comparison).values()))
     right.set_ylabel(f"{metric} ({comparison.source} evaluation)")
     right.set_title("IQM with 95% stratified-bootstrap CI; dots: runs")
     right.grid(alpha=0.3, axis="y")

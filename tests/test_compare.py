@@ -241,6 +241,16 @@ def test_cli_json(ablation: Store) -> None:
     assert data["runs"][0]["test"]["episodes"] == 20
 
 
+def test_cli_markdown(ablation: Store) -> None:
+    code, out = cli("compare", "--store", ablation.url, "--markdown")
+    assert code == 0, out
+    lines = out.splitlines()
+    assert lines[0] == "| group | settings | seeds | IQM success_rate [95% CI] | mean ± SE |"
+    assert lines[2].startswith("| G1 | `dqn.dueling=false` | 3 | 70.0% [")
+    assert "| G1 | G2 | 0.00 [0.00, 0.00] | 0.100 |" in lines
+    assert lines[-1] == "success_rate of each run's test evaluation (20 episodes), 6 runs; higher is better."
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
