@@ -742,30 +742,39 @@ def _print_comparison(c) -> None:
     m = c.metric
     gid = group_ids(c)
     runs = Table("id", title="runs")
-    runs.add_column("name", min_width=min(28, max(len(r.run.name) for r in c.runs)), overflow="fold")
+    runs.add_column("name", overflow="fold")  # (a min_width would make rich crop the table instead)
     runs.add_column("group")
-    runs.add_column("algo, world", no_wrap=True)
+    # Algorithm and world get a column when they vary; else the title says them once.
+    where = {(r.run.algo, r.run.world) for r in c.runs}
+    if len(where) == 1:
+        (algo, world), vary = next(iter(where)), False
+        runs.title = f"runs: {algo} in {escape(world)}"
+    else:
+        vary = True
+        runs.add_column("algo, world")
     for head in ("seed", "steps", "wall", "sps"):
-        runs.add_column(head, justify="right", no_wrap=True)
-    for head in ("final S/C/T", "return", "best S @step", "test S/C/T", f"score ({c.source})"):
+        runs.add_column(head, justify="right")
+    for head in ("final S/C/T % · R", "best S/C/T % · R @step", "test S/C/T %", "score"):
         runs.add_column(head, justify="right")
 
     def sct(e) -> str:
-        return "-" if e is None else f"{e.success_rate:.0%}/{e.collision_rate:.0%}/{e.timeout_rate:.0%}"
+        """Success / collision / timeout in whole percent."""
+        if e is None:
+            return "-"
+        return "/".join(f"{100 * rate:.0f}" for rate in (e.success_rate, e.collision_rate, e.timeout_rate))
 
     for r in c.runs:
         runs.add_row(
             str(r.run.id),
             escape(r.run.name),
             gid[r.group],
-            f"{r.run.algo}, {escape(r.run.world)}",
+            *([f"{r.run.algo}, {escape(r.run.world)}"] if vary else []),
             str(r.run.seed),
             f"{r.run.steps_done:,}",
             "-" if r.wall_s is None else f"{r.wall_s / 60:.1f} min",
             "-" if r.sps is None else f"{r.sps:,.0f}",
-            sct(r.final),
-            "-" if r.final is None else f"{r.final.mean_return:.1f}",
-            "-" if r.best is None else f"{r.best.success_rate:.0%} @{r.best.step:,}",
+            "-" if r.final is None else f"{sct(r.final)} · {r.final.mean_return:.1f}",
+            "-" if r.best is None else f"{sct(r.best)} · {r.best.mean_return:.1f} @{r.best.step:,}",
             sct(r.test),
             _fmt(m, r.score),
         )
@@ -778,9 +787,8 @@ def _print_comparison(c) -> None:
         console.print(table)
     better = "higher" if c.higher_is_better else "lower"
     groups = Table("group", title=f"groups ({better} is better)")
-    widest = max(len(part) for g in c.groups for part in g.label.split(" "))
-    # The settings that tell the groups apart, one per line: never cut short.
-    groups.add_column("settings", overflow="fold", min_width=min(40, widest))
+    # The settings that tell the groups apart, one per line: folded, never cut short.
+    groups.add_column("settings", overflow="fold")
     for head in ("seeds", f"IQM {m} [95% CI]", "mean ± SE"):
         groups.add_column(head)
     for g in c.groups:
