@@ -259,7 +259,7 @@ app.add_typer(db_app, name="db")
 runs_app = typer.Typer(help="The runs in the store: list, show, delete.", no_args_is_help=True)
 app.add_typer(runs_app, name="runs")
 
-RunArg = Annotated[str, typer.Argument(help="Run id or name.", show_default=False)]
+RunArg = Annotated[str, typer.Argument(metavar="RUN", help="Run id or name.", show_default=False)]
 AlgoOpt = Annotated[str | None, typer.Option("--algo", help="dqn (discrete actions) or td3 (continuous).")]
 WorldOpt = Annotated[str | None, typer.Option("--world", help="World name or world file.")]
 StepsOpt = Annotated[int | None, typer.Option("--steps", min=1, help="Env steps to train (all robots).")]
@@ -831,7 +831,7 @@ def _print_comparison(c) -> None:
 @app.command()
 def compare(
     run_refs: Annotated[
-        list[str] | None, typer.Argument(metavar="[RUN]...", help="Runs by id or name (default: all).")
+        list[str] | None, typer.Argument(metavar="RUN", help="Runs by id or name (default: all).")
     ] = None,
     where: Annotated[
         list[str] | None,
