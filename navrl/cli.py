@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -69,6 +68,22 @@ def main(
     ] = False,
 ) -> None:
     """navrl: mapless lidar navigation with deep RL."""
+    _interrupt_on_termination()
+
+
+def _interrupt_on_termination() -> None:
+    """SIGTERM and SIGHUP (a closed terminal, `kill`, a job scheduler) stop a command the way
+    Ctrl-C does: temporary files are removed and it exits 130 with one line. Training installs
+    its own handlers on top (it checkpoints first)."""
+    import signal
+    import threading
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, interrupt)
 
 
 # -- navrl worlds -------------------------------------------------------------------------
@@ -279,10 +294,22 @@ EnvsOpt = Annotated[
 ]
 
 
-def _open_store(url: str | None):
-    from navrl.store import Store
+def _open_store(url: str | None, *, create: bool = False):
+    """The store; only the commands that make runs (``create``) bring a new SQLite file into being,
+    so that a mistyped path or a command run in the wrong folder leaves no empty store behind."""
+    from sqlalchemy.engine import make_url
 
-    return Store.open(url)
+    from navrl.store import Store, resolve_store_url
+
+    resolved = resolve_store_url(url)
+    if not create:
+        parsed = make_url(resolved)
+        path = parsed.database
+        if parsed.get_backend_name() == "sqlite" and path and path != ":memory:" and not Path(path).exists():
+            raise NavrlError(
+                f"no store at {path}: `navrl train` creates one (or name another: --store, $NAVRL_STORE)"
+            )
+    return Store.open(resolved)
 
 
 def _create(store, *, algo, world, steps, seed, name, config_file, overrides, envs):
@@ -340,7 +367,7 @@ def create(
     as_json: JsonOpt = False,
 ) -> None:
     """Create a run (config: defaults < --config file < --set) without training it."""
-    with user_errors(), _open_store(store) as st:
+    with user_errors(), _open_store(store, create=True) as st:
         run = _create(
             st,
             algo=algo,
@@ -437,7 +464,7 @@ def train(
     as_json: JsonOpt = False,
 ) -> None:
     """Create a run and train it (or train a run made by `navrl create`). Ctrl-C checkpoints."""
-    with user_errors(), _open_store(store) as st:
+    with user_errors(), _open_store(store, create=True) as st:
         if run_ref is not None:
             given = [algo, world, steps, seed, name, config, overrides, envs]
             if any(v is not None for v in given):
@@ -735,34 +762,42 @@ def runs_delete(
 
 def _print_comparison(c) -> None:
     """The tables of `navrl compare`: runs, the settings that differ, groups, pairs."""
-    from navrl.compare import format_value as _fmt
-    from navrl.compare import group_ids
-    from navrl.config import flatten
+    from navrl.compare import (
+        direction,
+        format_ci,
+        format_mean_se,
+        format_p_value,
+        format_pair,
+        group_ids,
+        pair_heading,
+        run_settings,
+        scores_line,
+    )
+    from navrl.compare import format_value as fmt
 
-    m = c.metric
-    gid = group_ids(c)
-    runs = Table("id", title="runs")
-    runs.add_column("name", overflow="fold")  # (a min_width would make rich crop the table instead)
-    runs.add_column("group")
-    # Algorithm and world get a column when they vary; else the title says them once.
-    where = {(r.run.algo, r.run.world) for r in c.runs}
-    if len(where) == 1:
-        (algo, world), vary = next(iter(where)), False
-        runs.title = f"runs: {algo} in {escape(world)}"
-    else:
-        vary = True
-        runs.add_column("algo, world")
-    for head in ("seed", "steps", "wall", "sps"):
-        runs.add_column(head, justify="right")
-    for head in ("final S/C/T % · R", "best S/C/T % · R @step", "test S/C/T %", "score"):
-        runs.add_column(head, justify="right")
+    def table(*heads: str, title: str) -> Table:
+        """Columns fold rather than cut: a narrow terminal or a pipe never loses a number."""
+        t = Table(title=title)
+        for head in heads:
+            t.add_column(head, overflow="fold")
+        return t
 
     def sct(e) -> str:
         """Success / collision / timeout in whole percent."""
-        if e is None:
-            return "-"
         return "/".join(f"{100 * rate:.0f}" for rate in (e.success_rate, e.collision_rate, e.timeout_rate))
 
+    def wall(seconds: float | None) -> str:
+        if seconds is None:
+            return "-"
+        return f"{seconds:.0f} s" if seconds < 60 else f"{seconds / 60:.1f} min"
+
+    m = c.metric
+    gid = group_ids(c)
+    where = {(r.run.algo, r.run.world) for r in c.runs}
+    vary = len(where) > 1  # algorithm and world get a column when they vary, else the title says them
+    title = "runs" if vary else "runs: {} in {}".format(*next(iter(where)))
+    heads = ["id", "name", "group", *(["algo, world"] if vary else []), "seed", "steps", "wall", "sps"]
+    runs = table(*heads, "final S/C/T % · R", "best S/C/T % · R @step", "test S/C/T %", "score", title=title)
     for r in c.runs:
         runs.add_row(
             str(r.run.id),
@@ -771,61 +806,44 @@ def _print_comparison(c) -> None:
             *([f"{r.run.algo}, {escape(r.run.world)}"] if vary else []),
             str(r.run.seed),
             f"{r.run.steps_done:,}",
-            "-" if r.wall_s is None else f"{r.wall_s / 60:.1f} min",
+            wall(r.wall_s),
             "-" if r.sps is None else f"{r.sps:,.0f}",
             "-" if r.final is None else f"{sct(r.final)} · {r.final.mean_return:.1f}",
             "-" if r.best is None else f"{sct(r.best)} · {r.best.mean_return:.1f} @{r.best.step:,}",
-            sct(r.test),
-            _fmt(m, r.score),
+            "-" if r.test is None else sct(r.test),
+            fmt(m, r.score),
         )
     console.print(runs)
     if c.differing:
-        table = Table("id", *c.differing, title="settings that differ between these runs")
+        settings = table("id", *c.differing, title="settings that differ between these runs")
         for r in c.runs:
-            flat = flatten(r.run.config)
-            table.add_row(str(r.run.id), *(escape(json.dumps(flat.get(k))) for k in c.differing))
-        console.print(table)
-    better = "higher" if c.higher_is_better else "lower"
-    groups = Table("group", title=f"groups ({better} is better)")
-    # The settings that tell the groups apart, one per line: folded, never cut short.
-    groups.add_column("settings", overflow="fold")
-    for head in ("seeds", f"IQM {m} [95% CI]", "mean ± SE"):
-        groups.add_column(head)
+            flat = run_settings(r.run)
+            settings.add_row(
+                str(r.run.id), *(escape(json.dumps(flat[k])) if k in flat else "-" for k in c.differing)
+            )
+        console.print(settings)
+    groups = table(
+        "group", "settings", "runs", f"IQM {m} [95% CI]", "mean ± SE", title=f"groups ({direction(c)})"
+    )
     for g in c.groups:
-        lo, hi = g.iqm_ci
-        se = "" if math.isnan(g.se) else f" ± {_fmt(m, g.se)}"
+        # the settings that tell the groups apart, one per line
         groups.add_row(
             gid[g.label],
             escape(g.label).replace(" ", "\n"),
             str(len(g.runs)),
-            f"{_fmt(m, g.iqm)} [{_fmt(m, lo)}, {_fmt(m, hi)}]",
-            f"{_fmt(m, g.mean)}{se}",
+            f"{fmt(m, g.iqm)} {format_ci(m, g.iqm_ci)}",
+            format_mean_se(m, g),
         )
     console.print(groups)
     if c.pairs:
-        pairs = Table(
-            "A", "B", "P(A better than B) [95% CI]", "Mann–Whitney p", title="probability of improvement"
+        pairs = table(
+            "A", "B", f"{pair_heading(c)} [95% CI]", "Mann–Whitney p", title="probability of improvement"
         )
         for p in c.pairs:
-            imp = p.improvement
-            pairs.add_row(
-                gid[p.a],
-                gid[p.b],
-                f"{imp.probability:.2f} [{imp.ci[0]:.2f}, {imp.ci[1]:.2f}]",
-                f"{imp.p_value:.3f}",
-            )
+            pairs.add_row(gid[p.a], gid[p.b], format_pair(p), format_p_value(p))
         console.print(pairs)
-    first = c.runs[0].scored_by
-    kind = {
-        "test": "test (navrl eval)",
-        "final": "final periodic (validation)",
-        "best": "best periodic (validation)",
-    }
-    console.print(
-        f"scores: {m} of each run's {kind[c.source]} evaluation, {first.episodes} episodes"
-        + ("" if c.source == "test" else "; `navrl eval RUN` scores runs on test episodes"),
-        highlight=False,
-    )
+    hint = "" if c.source == "test" else "; `navrl eval RUN` scores runs on test episodes"
+    console.print(escape(scores_line(c)) + hint, highlight=False)
 
 
 @app.command()

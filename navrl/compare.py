@@ -18,6 +18,7 @@ Which evaluation scores a run (``source``):
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import json
 import math
@@ -36,21 +37,31 @@ from navrl.evaluate import EVAL_SEED_OFFSET, VALIDATION_SEED_OFFSET, validation_
 from navrl.stats import Improvement, bootstrap_ci, iqm, mean_se, probability_of_improvement
 from navrl.store import Evaluation, MetricSeries, Run, Store
 
-METRICS: dict[str, bool] = {
+METRICS: dict[str, bool | None] = {
     "success_rate": True,
     "collision_rate": False,
     "timeout_rate": False,
     "mean_return": True,
     "spl": True,
-    "mean_steps": False,
-    "mean_path_length_m": False,
+    "mean_steps": None,
+    "mean_path_length_m": None,
 }
-"""Evaluation metrics a comparison can rank by, and whether higher is better."""
+"""Evaluation metrics a comparison can rank by, and whether higher is better (None: neither —
+fewer steps or a shorter path also come from crashing early)."""
 SOURCES = ("auto", "test", "final", "best")
 RUN_KEYS = ("status", "name", "tag", "world", "seed")
 """Filter keys besides the settings (the dotted keys of `navrl config keys`): a run's status,
 name, a tag, and short forms of sim.world and train.seed."""
 SEED_KEY = "train.seed"
+MAX_PAIR_GROUPS = 20
+"""P(A better than B) is computed for every pair of up to this many groups (190 pairs)."""
+
+
+def run_settings(run: Run) -> dict[str, Any]:
+    """A run's settings as dotted keys, without the section of the algorithm it does not use
+    (a TD3 run's ``dqn.*`` keys are defaults nobody chose: they neither match nor differ)."""
+    unused = "td3." if run.algo == "dqn" else "dqn."
+    return {k: v for k, v in flatten(run.config).items() if not k.startswith(unused)}
 
 
 @dataclass(frozen=True)
@@ -80,7 +91,8 @@ class Group:
     settings: dict[str, Any]
     runs: list[RunScore]
     iqm: float = field(init=False)
-    iqm_ci: tuple[float, float] = field(init=False)
+    iqm_ci: tuple[float, float] | None = field(init=False)
+    """None for a group of one run (there is nothing to resample)."""
     mean: float = field(init=False)
     se: float = field(init=False)
 
@@ -88,7 +100,7 @@ class Group:
         scores = [r.score for r in self.runs]
         tasks = [r.scored_by.world for r in self.runs]
         object.__setattr__(self, "iqm", iqm(scores))
-        object.__setattr__(self, "iqm_ci", bootstrap_ci(scores, tasks=tasks))
+        object.__setattr__(self, "iqm_ci", bootstrap_ci(scores, tasks=tasks) if len(scores) > 1 else None)
         mean, se = mean_se(scores)
         object.__setattr__(self, "mean", mean)
         object.__setattr__(self, "se", se)
@@ -96,17 +108,21 @@ class Group:
 
 @dataclass(frozen=True)
 class Pair:
-    """P(a better than b) between two groups."""
+    """P(a better than b) between two groups; None when they share no world."""
 
     a: str
     b: str
-    improvement: Improvement
+    improvement: Improvement | None
+
+    @property
+    def ci(self) -> tuple[float, float] | None:
+        return None if self.improvement is None else self.improvement.ci
 
 
 @dataclass(frozen=True)
 class Comparison:
     metric: str
-    higher_is_better: bool
+    higher_is_better: bool | None
     source: str
     runs: list[RunScore]
     differing: list[str]
@@ -148,7 +164,7 @@ class Comparison:
                     "wall_s": r.wall_s,
                     "sps": r.sps,
                     "score": r.score,
-                    "settings": {k: flatten(r.run.config).get(k) for k in self.differing},
+                    "settings": {k: run_settings(r.run).get(k) for k in self.differing},
                     "final": evaluation(r.final),
                     "best": evaluation(r.best),
                     "test": evaluation(r.test),
@@ -162,7 +178,7 @@ class Comparison:
                     "runs": [r.run.id for r in g.runs],
                     "n": len(g.runs),
                     "iqm": g.iqm,
-                    "iqm_ci95": list(g.iqm_ci),
+                    "iqm_ci95": None if g.iqm_ci is None else list(g.iqm_ci),
                     "mean": g.mean,
                     "se": None if math.isnan(g.se) else g.se,
                 }
@@ -172,9 +188,9 @@ class Comparison:
                 {
                     "a": p.a,
                     "b": p.b,
-                    "p_a_better": p.improvement.probability,
-                    "ci95": list(p.improvement.ci),
-                    "mann_whitney_p": p.improvement.p_value,
+                    "p_a_better": None if p.improvement is None else p.improvement.probability,
+                    "ci95": None if p.ci is None else list(p.ci),
+                    "mann_whitney_p": None if p.improvement is None else p.improvement.p_value,
                 }
                 for p in self.pairs
             ],
@@ -200,34 +216,60 @@ def to_markdown(comparison: Comparison) -> str:
     """The group and pair tables as GitHub markdown (for a README or a paper's notes)."""
     c, m = comparison, comparison.metric
     gid = group_ids(c)
-    better = "higher" if c.higher_is_better else "lower"
     lines = [
-        f"| group | settings | seeds | IQM {m} [95% CI] | mean ± SE |",
+        f"| group | settings | runs | IQM {m} [95% CI] | mean ± SE |",
         "|---|---|---:|---|---|",
     ]
     for g in c.groups:
-        lo, hi = g.iqm_ci
-        se = "" if math.isnan(g.se) else f" ± {format_value(m, g.se)}"
         settings = " ".join(f"`{part}`" for part in g.label.split(" "))
         lines.append(
-            f"| {gid[g.label]} | {settings} | {len(g.runs)} | {format_value(m, g.iqm)} "
-            f"[{format_value(m, lo)}, {format_value(m, hi)}] | {format_value(m, g.mean)}{se} |"
+            f"| {gid[g.label]} | {settings} | {len(g.runs)} | "
+            f"{format_value(m, g.iqm)} {format_ci(m, g.iqm_ci)} | {format_mean_se(m, g)} |"
         )
     if c.pairs:
-        lines += ["", "| A | B | P(A better than B) [95% CI] | Mann–Whitney p |", "|---|---|---|---:|"]
+        lines += ["", f"| A | B | {pair_heading(c)} [95% CI] | Mann–Whitney p |", "|---|---|---|---:|"]
         for p in c.pairs:
-            imp = p.improvement
-            lines.append(
-                f"| {gid[p.a]} | {gid[p.b]} | {imp.probability:.2f} [{imp.ci[0]:.2f}, {imp.ci[1]:.2f}] "
-                f"| {imp.p_value:.3f} |"
-            )
-    episodes = sorted({r.scored_by.episodes for r in c.runs})
-    lines += [
-        "",
-        f"{m} of each run's {c.source} evaluation ({'/'.join(map(str, episodes))} episodes), "
-        f"{len(c.runs)} runs; {better} is better.",
-    ]
+            lines.append(f"| {gid[p.a]} | {gid[p.b]} | {format_pair(p)} | {format_p_value(p)} |")
+    lines += ["", f"{scores_line(c)}; {len(c.runs)} runs, {direction(c)}."]
     return "\n".join(lines)
+
+
+def direction(c: Comparison) -> str:
+    if c.higher_is_better is None:
+        return "neither higher nor lower is better"
+    return f"{'higher' if c.higher_is_better else 'lower'} is better"
+
+
+def pair_heading(c: Comparison) -> str:
+    return "P(A higher than B)" if c.higher_is_better is None else "P(A better than B)"
+
+
+def format_ci(metric: str, ci: tuple[float, float] | None) -> str:
+    return "[-]" if ci is None else f"[{format_value(metric, ci[0])}, {format_value(metric, ci[1])}]"
+
+
+def format_mean_se(metric: str, g: Group) -> str:
+    se = "" if math.isnan(g.se) else f" ± {format_value(metric, g.se)}"
+    return f"{format_value(metric, g.mean)}{se}"
+
+
+def format_pair(p: Pair) -> str:
+    if p.improvement is None:
+        return "- (no world in common)"
+    ci = "[-]" if p.ci is None else f"[{p.ci[0]:.2f}, {p.ci[1]:.2f}]"
+    return f"{p.improvement.probability:.2f} {ci}"
+
+
+def format_p_value(p: Pair) -> str:
+    return "-" if p.improvement is None else f"{p.improvement.p_value:.3f}"
+
+
+def scores_line(c: Comparison) -> str:
+    """Which evaluations the scores come from, and how many episodes they had."""
+    kind = {"test": "test (navrl eval)", "final": "final periodic (validation)", "best": "best periodic"}
+    episodes = sorted({r.scored_by.episodes for r in c.runs})
+    counts = "/".join(map(str, episodes))
+    return f"scores: {c.metric} of each run's {kind[c.source]} evaluation, {counts} episodes"
 
 
 # -- choosing runs ------------------------------------------------------------------------
@@ -245,12 +287,22 @@ class Filter:
         elif self.key in RUN_KEYS:
             found = _equal(getattr(run, self.key), self.value)
         else:
-            found = _equal(flatten(run.config).get(self.key), self.value)
+            found = _equal(run_settings(run).get(self.key, _ABSENT), self.value)
         return found != self.negate
 
 
+_ABSENT = object()
+"""A setting the run does not have (the other algorithm's section)."""
+_NONE_WORDS = ("none", "null")
+
+
 def _equal(stored: Any, wanted: Any) -> bool:
-    """``--where`` values are TOML literals or bare words: 3e-4 matches 0.0003, soft matches 'soft'."""
+    """``--where`` values are TOML literals or bare words: 3e-4 matches 0.0003, soft matches
+    'soft', none (or null) matches an unset optional setting."""
+    if stored is _ABSENT:
+        return False
+    if stored is None or (isinstance(wanted, str) and wanted.lower() in _NONE_WORDS):
+        return stored is None and isinstance(wanted, str) and wanted.lower() in _NONE_WORDS
     if isinstance(stored, bool) or isinstance(wanted, bool):
         return stored is wanted
     if isinstance(stored, int | float) and isinstance(wanted, int | float):
@@ -306,8 +358,12 @@ def _wall_s(series: MetricSeries) -> float | None:
 
 def _score_run(store: Store, run: Run, metric: str) -> dict[str, Any]:
     evaluations = store.list_evaluations(run.id)
-    periodic = [e for e in evaluations if not is_test(e) and e.world == run.world]
-    tests = [e for e in evaluations if is_test(e) and e.world == run.world]
+    periodic = [e for e in evaluations if not is_test(e)]
+    # The world's name as evaluations store it (a run made from a world file stores the file's
+    # path as its world): periodic evaluations always run in the run's own world.
+    own = periodic[0].world if periodic else run.world
+    periodic = [e for e in periodic if e.world == own]
+    tests = [e for e in evaluations if is_test(e) and e.world == own]
     return {
         "final": max(periodic, key=lambda e: (e.step, e.id), default=None),
         "best": max(periodic, key=lambda e: (e.success_rate, e.mean_return, -e.step), default=None),
@@ -323,7 +379,7 @@ def _protocol(e: Evaluation, run: Run) -> tuple[Any, ...]:
     return (e.episodes, seed, e.world, e.deterministic)
 
 
-def _warnings(runs: list[RunScore], groups: list[Group]) -> list[str]:
+def _warnings(runs: list[RunScore], groups: list[Group], keys: Sequence[str]) -> list[str]:
     out = []
     protocols = {_protocol(r.scored_by, r.run) for r in runs}
     if len(protocols) > 1:
@@ -346,9 +402,10 @@ def _warnings(runs: list[RunScore], groups: list[Group]) -> list[str]:
             out.append(
                 f"group {g.label}: runs trained for different numbers of steps ({steps[0]:,}–{steps[-1]:,})"
             )
-        seeds = [r.run.seed for r in g.runs]
-        if len(set(seeds)) < len(seeds):
-            out.append(f"group {g.label}: several runs share a seed ({sorted(seeds)})")
+        seeds = [(r.run.seed, r.scored_by.world) for r in g.runs]
+        if SEED_KEY not in keys and len(set(seeds)) < len(seeds):
+            repeated = sorted({s for s, w in seeds if seeds.count((s, w)) > 1})
+            out.append(f"group {g.label}: several runs in one world share a seed ({repeated})")
     return out
 
 
@@ -356,15 +413,17 @@ def _warnings(runs: list[RunScore], groups: list[Group]) -> list[str]:
 
 
 def _differing(runs: Sequence[Run]) -> list[str]:
-    flat = [flatten(r.config) for r in runs]
+    """Setting keys on which the runs that have them disagree (the seed excluded)."""
+    flat = [run_settings(r) for r in runs]
     keys = dict.fromkeys(k for f in flat for k in f)
-    return [k for k in keys if k != SEED_KEY and len({json.dumps(f.get(k)) for f in flat}) > 1]
+    return [k for k in keys if k != SEED_KEY and len({json.dumps(f[k]) for f in flat if k in f}) > 1]
 
 
 def _group_keys(runs: Sequence[Run], group_by: Sequence[str]) -> list[str]:
     if not group_by:
         return _differing(runs)
-    known = sorted({k for r in runs for k in flatten(r.config)} | {"status", "world"})
+    group_by = [SEED_KEY if key == "seed" else key for key in group_by]
+    known = sorted({k for r in runs for k in flatten(r.config)} | {"status", "world", "seed"})
     for key in group_by:
         if key not in known:
             close = difflib.get_close_matches(key, known, n=1)
@@ -374,8 +433,13 @@ def _group_keys(runs: Sequence[Run], group_by: Sequence[str]) -> list[str]:
 
 
 def _settings(run: Run, keys: Sequence[str]) -> dict[str, Any]:
-    flat = flatten(run.config)
-    return {k: getattr(run, k) if k in ("status", "world") else flat.get(k) for k in keys}
+    """The run's values of ``keys`` (leaving out the settings of the algorithm it does not use)."""
+    flat = run_settings(run)
+    return {
+        k: getattr(run, k) if k in ("status", "world") else flat[k]
+        for k in keys
+        if k in flat or k in ("status", "world")
+    }
 
 
 def _short_label(settings: dict[str, Any]) -> str:
@@ -390,7 +454,11 @@ def _short_label(settings: dict[str, Any]) -> str:
 def _label(settings: dict[str, Any]) -> str:
     if not settings:
         return "all"
-    return " ".join(f"{k}={json.dumps(v) if not isinstance(v, str) else v}" for k, v in settings.items())
+
+    def text(v: Any) -> str:
+        return v if isinstance(v, str) else json.dumps(v, separators=(",", ":"))  # no spaces: one word
+
+    return " ".join(f"{k}={text(v)}" for k, v in settings.items())
 
 
 # -- the comparison -----------------------------------------------------------------------
@@ -420,6 +488,10 @@ def compare(
     missing = [r for r in chosen if found[r.id]["final"] is None and found[r.id]["test"] is None]
     if missing and named:
         r = missing[0]
+        if r.steps_done == 0:
+            raise NavrlError(
+                f"run {r.id} ({r.name}) has not been trained; train it with `navrl train {r.id}`"
+            )
         raise NavrlError(
             f"run {r.id} ({r.name}) has no evaluation to compare; evaluate it with `navrl eval {r.id}`"
         )
@@ -459,22 +531,14 @@ def compare(
         by_label.setdefault(label, (settings, []))[1].append(score)
     groups = [Group(label, settings, runs) for label, (settings, runs) in by_label.items()]
     higher = METRICS[metric]
-    pairs = []
-    for i, a in enumerate(groups):
-        for b in groups[i + 1 :]:
-            sign = 1.0 if higher else -1.0  # "better" is lower for rates of failure, steps and length
-            pairs.append(
-                Pair(
-                    a.label,
-                    b.label,
-                    probability_of_improvement(
-                        [sign * r.score for r in a.runs],
-                        [sign * r.score for r in b.runs],
-                        x_tasks=[r.scored_by.world for r in a.runs],
-                        y_tasks=[r.scored_by.world for r in b.runs],
-                    ),
-                )
-            )
+    if len(groups) > MAX_PAIR_GROUPS:
+        warnings.append(
+            f"{len(groups)} groups: P(A better than B) is computed for at most {MAX_PAIR_GROUPS}; "
+            "narrow the selection (--where) or group coarser (--group-by)"
+        )
+        pairs: list[Pair] = []
+    else:
+        pairs = [_pair(a, b, higher, warnings) for i, a in enumerate(groups) for b in groups[i + 1 :]]
     return Comparison(
         metric=metric,
         higher_is_better=higher,
@@ -483,8 +547,32 @@ def compare(
         differing=_differing(chosen),
         groups=groups,
         pairs=pairs,
-        warnings=warnings + _warnings(scores, groups),
+        warnings=warnings + _warnings(scores, groups, keys),
     )
+
+
+def _pair(a: Group, b: Group, higher: bool | None, warnings: list[str]) -> Pair:
+    """P(a better than b) on the worlds both groups were scored in (a warning when they differ)."""
+    sign = -1.0 if higher is False else 1.0  # "better" is lower for the failure rates
+    a_worlds = [r.scored_by.world for r in a.runs]
+    b_worlds = [r.scored_by.world for r in b.runs]
+    shared = set(a_worlds) & set(b_worlds)
+    if not shared:
+        warnings.append(f"{a.label} and {b.label} were scored in no common world: no P(A better than B)")
+        return Pair(a.label, b.label, None)
+    if shared != set(a_worlds) | set(b_worlds):
+        warnings.append(
+            f"P({a.label} better than {b.label}) uses only the runs in {', '.join(sorted(shared))}"
+        )
+    improvement = probability_of_improvement(
+        [sign * r.score for r in a.runs],
+        [sign * r.score for r in b.runs],
+        x_tasks=a_worlds,
+        y_tasks=b_worlds,
+    )
+    if min(a_worlds.count(w) for w in shared) < 2 and min(b_worlds.count(w) for w in shared) < 2:
+        improvement = dataclasses.replace(improvement, ci=None)  # one run a side: nothing to resample
+    return Pair(a.label, b.label, improvement)
 
 
 # -- plots --------------------------------------------------------------------------------
@@ -527,9 +615,10 @@ def plot(comparison: Comparison, path: str | Path) -> Path:
                 steps, mean, color=color, label=f"G{i + 1}: {_short_label(g.settings)} (n={len(g.runs)})"
             )
             left.fill_between(steps, band[:, 0], band[:, 1], color=color, alpha=0.2, linewidth=0)
-        lo, hi = g.iqm_ci
         right.bar(i, g.iqm, color=color, alpha=0.7)
-        right.errorbar(i, g.iqm, yerr=[[g.iqm - lo], [hi - g.iqm]], color="black", capsize=4)
+        if g.iqm_ci is not None:
+            lo, hi = g.iqm_ci
+            right.errorbar(i, g.iqm, yerr=[[g.iqm - lo], [hi - g.iqm]], color="black", capsize=4)
         right.scatter(np.full(len(g.runs), i), [r.score for r in g.runs], color="black", s=12, zorder=3)
     left.set_xlabel("env steps")
     left.set_ylabel(f"{metric} (periodic validation)")

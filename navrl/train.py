@@ -159,7 +159,8 @@ class StopFlag:
 
 @contextmanager
 def stop_on_signals() -> Iterator[StopFlag]:
-    """While inside, Ctrl-C and SIGTERM request a clean stop instead of killing the process.
+    """While inside, Ctrl-C, SIGTERM and SIGHUP (the terminal closed) request a clean stop
+    instead of killing the process.
 
     A second Ctrl-C while the checkpoint is being written is ignored: the checkpoint is
     one transaction, and the run is never left half-saved.
@@ -169,7 +170,7 @@ def stop_on_signals() -> Iterator[StopFlag]:
     def handler(signum: int, _frame: Any) -> None:
         flag.signal = signum
 
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
         yield flag
     finally:

@@ -213,6 +213,76 @@ def test_plot_is_a_real_png(ablation: Store, tmp_path: Path) -> None:
     assert list(tmp_path.glob("*.tmp")) == []
 
 
+def test_groups_in_different_worlds_get_no_probability_but_no_crash(store: Store) -> None:
+    for seed in (1, 2):
+        add_run(store, seed=seed, test=15)
+        add_run(store, seed=seed, overrides={"sim.world": "pillars"}, test=18)
+    c = compare(store)
+    assert [g.label for g in c.groups] == ["sim.world=boxes", "sim.world=pillars"]
+    (pair,) = c.pairs
+    assert pair.improvement is None
+    assert any("no common world" in w for w in c.warnings)
+    assert not any("share a seed" in w for w in compare(store, group_by=["algo"]).warnings)
+    code, out = cli("compare", "--store", store.url)
+    assert code == 0 and "no world in common" in out
+
+
+def test_a_run_made_from_a_world_file_is_scored_by_its_evaluations(store: Store) -> None:
+    # A run created from a world file stores the file's path; its evaluations store the world's name.
+    cfg = apply_overrides(RunConfig(), {"train.steps": 30_000})
+    run = store.create_run(algo="dqn", world="lab.toml", config=to_dict(cfg), seed=0, steps_planned=30_000)
+    for seed, success in ((validation_seed(0), 7), (eval_seed(0), 9)):
+        outcomes = episodes(success, 10, 0)
+        result = EvalResult(world="lab", eval_seed=seed, deterministic=True, episodes=outcomes)
+        store.add_evaluation(run.id, step=30_000, episodes=result.episodes, **result.summary())
+    c = compare(store)
+    assert c.source == "test" and c.runs[0].score == 0.9 and c.runs[0].final.success_rate == 0.7
+
+
+def test_where_none_matches_unset_optional_settings(ablation: Store) -> None:
+    add_run(ablation, seed=4, overrides={"dqn.max_grad_norm": None}, test=15)
+    assert [r.run.id for r in compare(ablation, where=["dqn.max_grad_norm=none"]).runs] == [7]
+    assert [r.run.id for r in compare(ablation, where=["dqn.max_grad_norm=null"]).runs] == [7]
+    assert len(compare(ablation, where=["dqn.max_grad_norm!=none"]).runs) == 6  # 10.0 by default
+    with pytest.raises(NavrlError, match="no run matches"):
+        compare(ablation, where=["td3.max_grad_norm=none"])  # dqn runs have no td3 section
+
+
+def test_settings_of_the_other_algorithm_neither_match_nor_differ(store: Store) -> None:
+    add_run(store, seed=1, overrides={"dqn.lr": 1e-3}, test=15)
+    add_run(store, seed=1, overrides={"algo": "td3", "sim.action": "continuous"}, test=12)
+    assert [r.run.id for r in compare(store, where=["dqn.lr=1e-3"]).runs] == [1]
+    assert [r.run.id for r in compare(store, where=["dqn.lr!=1e-3"]).runs] == [2]
+    c = compare(store)
+    assert "dqn.lr" not in c.differing and {"algo", "sim.action"} <= set(c.differing)
+    assert [g.label for g in c.groups] == ["algo=dqn sim.action=discrete", "algo=td3 sim.action=continuous"]
+
+
+def test_one_run_groups_have_no_interval(store: Store) -> None:
+    add_run(store, seed=1, test=15)
+    add_run(store, seed=2, overrides={"dqn.dueling": False}, test=10)
+    c = compare(store)
+    assert all(g.iqm_ci is None for g in c.groups) and c.pairs[0].ci is None
+    _, out = cli("compare", "--store", store.url, "--markdown")
+    assert "| 75.0% [-] | 75.0% |" in out and "| 1.00 [-] |" in out
+
+
+def test_group_by_seed_and_no_pairs_beyond_twenty_groups(store: Store) -> None:
+    for seed in range(22):
+        add_run(store, seed=seed, curve=(5,))
+    c = compare(store, group_by=["seed"])
+    assert len(c.groups) == 22 and c.pairs == []
+    assert any("at most 20" in w for w in c.warnings)
+    assert not any("share a seed" in w for w in c.warnings)
+
+
+def test_steps_and_path_length_have_no_better_direction(ablation: Store) -> None:
+    c = compare(ablation, metric="mean_steps")
+    assert c.higher_is_better is None
+    _, out = cli("compare", "--store", ablation.url, "--metric", "mean_steps", "--markdown")
+    assert "P(A higher than B)" in out and "neither higher nor lower is better" in out
+
+
 # -- the command --------------------------------------------------------------------------
 
 
@@ -245,10 +315,13 @@ def test_cli_markdown(ablation: Store) -> None:
     code, out = cli("compare", "--store", ablation.url, "--markdown")
     assert code == 0, out
     lines = out.splitlines()
-    assert lines[0] == "| group | settings | seeds | IQM success_rate [95% CI] | mean ± SE |"
+    assert lines[0] == "| group | settings | runs | IQM success_rate [95% CI] | mean ± SE |"
     assert lines[2].startswith("| G1 | `dqn.dueling=false` | 3 | 70.0% [")
     assert "| G1 | G2 | 0.00 [0.00, 0.00] | 0.100 |" in lines
-    assert lines[-1] == "success_rate of each run's test evaluation (20 episodes), 6 runs; higher is better."
+    assert lines[-1] == (
+        "scores: success_rate of each run's test (navrl eval) evaluation, 20 episodes; "
+        "6 runs, higher is better."
+    )
 
 
 @pytest.mark.parametrize(
@@ -268,6 +341,7 @@ def test_cli_bad_input_is_one_line(ablation: Store, args: list[str], message: st
 
 
 def test_cli_on_an_empty_store(tmp_path: Path) -> None:
+    Store.open(str(tmp_path / "empty.db")).close()
     code, out = cli("compare", "--store", str(tmp_path / "empty.db"))
     assert code == 1 and "nothing to compare: the store has no runs" in out
 
@@ -279,3 +353,21 @@ def test_plot_legend_drops_the_prefix_every_key_shares() -> None:
         _short_label({"dqn.double": False, "dqn.replay.enabled": True}) == "double=false replay.enabled=true"
     )
     assert _short_label({"dqn.lr": 0.001, "algo": "dqn"}) == "dqn.lr=0.001 algo=dqn"
+
+
+def test_a_run_never_trained_says_so(store: Store) -> None:
+    cfg = RunConfig()
+    run = store.create_run(algo="dqn", world="boxes", config=to_dict(cfg), seed=0, steps_planned=10)
+    with pytest.raises(NavrlError, match=rf"has not been trained; train it with `navrl train {run.id}`"):
+        compare(store, [str(run.id)])
+    with pytest.raises(NavrlError, match="has no checkpoint yet; train it first"):
+        store.find_checkpoint(run.id, "best")
+
+
+def test_read_only_commands_create_no_store(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("NAVRL_STORE", raising=False)
+    for args in (["compare"], ["runs", "list"], ["export", "checkpoint", "1"], ["eval", "1"]):
+        code, out = cli(*args)
+        assert code == 1 and "no store at" in out and "navrl train" in out, (args, out)
+    assert list(tmp_path.iterdir()) == []

@@ -237,6 +237,7 @@ def test_runs_list_show_delete(tmp_path: Path, fast: Path) -> None:
 )
 def test_bad_input_is_one_line_and_changes_nothing(tmp_path: Path, args: list[str], message: str) -> None:
     db = store_at(tmp_path)
+    Store.open(db).close()  # an empty store (read-only commands do not create one)
     before = json.loads(cli("runs", "list", "--store", db, "--json")[1])
     code, out = cli(*args, "--store", db)
     assert code == 1, out

@@ -1458,6 +1458,8 @@ class Store:
         label = f"run {run.id} ({run.name})"
         if which == "best":
             found = self.best_checkpoint(run)
+            if found is None and self.latest_checkpoint(run, resumable=False) is None:
+                raise CheckpointNotFoundError(f"{label} has no checkpoint yet; train it first")
             if found is None:
                 raise CheckpointNotFoundError(
                     f"{label} has no best checkpoint (one is saved when an evaluation improves); "
