@@ -316,11 +316,12 @@ def _checkpoints(db: str) -> int:
         return len([c for c in st.list_checkpoints(1) if c.resumable])
 
 
-def test_ctrl_c_checkpoints_marks_interrupted_and_resume_continues(tmp_path: Path, fast: Path) -> None:
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGHUP], ids=["ctrl-c", "terminal-closed"])
+def test_ctrl_c_checkpoints_marks_interrupted_and_resume_continues(tmp_path: Path, fast: Path, sig) -> None:
     db = store_at(tmp_path)
     proc = _spawn_training(db, fast, "--set", "train.checkpoint_every=100000")
     _wait_for(lambda: Store.open(db).get_run(1).steps_done >= 0 and _metric_rows(db) > 0, proc)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "navrl resume 1" in err
