@@ -523,7 +523,8 @@ def _print_evaluation(ev: dict, *, title: str) -> None:
     table.add_row("SPL", f"{ev['spl']:.3f}", "")
     console.print(table)
     console.print(
-        f"{ev['episodes']} episodes in {ev['world']}, eval seed {ev['eval_seed']}, "
+        f"{ev['episodes']} episode{'s' if ev['episodes'] != 1 else ''} in {ev['world']}, "
+        f"eval seed {ev['eval_seed']}, "
         f"{'deterministic' if ev['deterministic'] else 'stochastic'} policy",
         highlight=False,
     )
@@ -542,7 +543,7 @@ def eval_cmd(
         bool, typer.Option("--stochastic", help="Keep exploring (ε or noise) while evaluating.")
     ] = False,
     record: Annotated[
-        Path | None,
+        str | None,  # not Path: it would drop a trailing '/', which outputs.check_output refuses
         typer.Option(
             "--record",
             metavar="FILE.mcap",
@@ -568,14 +569,15 @@ def eval_cmd(
             record=record,
         )
     ev = result.to_dict()
-    recorded = None if record is None else {"path": str(record), "bytes": record.stat().st_size}
+    recorded = None if record is None else {"path": str(Path(record)), "bytes": Path(record).stat().st_size}
     if as_json:
         print_json({"checkpoint_step": ckpt.step, **ev, **({"record": recorded} if recorded else {})})
         return
     _print_evaluation(ev, title=f"run {ckpt.run_id}, checkpoint at {ckpt.step:,} steps ({ckpt.kind})")
     if recorded is not None:
         console.print(
-            f"recorded {len(result.episodes)} episodes to {escape(str(record))} "
+            f"recorded {len(result.episodes)} episode{'' if len(result.episodes) == 1 else 's'} "
+            f"to {escape(str(record))} "
             f"({recorded['bytes'] / 1e6:.2f} MB); open it in Foxglove",
             highlight=False,
             soft_wrap=True,
@@ -873,7 +875,10 @@ def compare(
         ),
     ] = "auto",
     plot: Annotated[
-        Path | None, typer.Option("--plot", help="Write learning curves and a bar chart per group (PNG).")
+        str | None,
+        typer.Option(
+            "--plot", metavar="FILE.png", help="Write learning curves and a bar chart per group (PNG)."
+        ),
     ] = None,
     markdown: Annotated[
         bool, typer.Option("--markdown", help="Print the group and pair tables as markdown.")
@@ -884,13 +889,17 @@ def compare(
     """Runs side by side, groups across seeds: IQM with bootstrap CIs, mean ± SE, P(A better than B)."""
     from navrl.compare import compare as compare_runs
     from navrl.compare import plot as plot_comparison
+    from navrl.outputs import check_output, store_files
 
     with user_errors(), _open_store(store) as st:
+        protect = store_files(st.url)
+        if plot is not None:
+            check_output(plot, protect=protect)  # before the work, not after
         result = compare_runs(
             st, run_refs or [], where=where or [], group_by=group_by or [], metric=metric, source=source
         )
         if plot is not None:
-            plot_comparison(result, plot)
+            plot_comparison(result, plot, protect=protect)
     if as_json:
         print_json(result.to_dict() | {"plot": None if plot is None else str(plot)})
     elif markdown:
@@ -919,10 +928,11 @@ def export_checkpoint_cmd(
         str, typer.Option("--format", help="onnx, torchscript or state-dict (a torch.save file).")
     ] = "onnx",
     output: Annotated[
-        Path | None,
+        str | None,  # not Path: it would drop a trailing '/', which outputs.check_output refuses
         typer.Option(
             "-o",
             "--output",
+            metavar="FILE",
             help="The file to write (default: <run name>-<step>.onnx, .pt or .state-dict.pt here).",
             show_default=False,
         ),
@@ -970,7 +980,8 @@ def render_cmd(
         ),
     ],
     output: Annotated[
-        Path, typer.Option("-o", "--output", help="The PNG file to write.", show_default=False)
+        str,  # not Path: it would drop a trailing '/', which outputs.check_output refuses
+        typer.Option("-o", "--output", metavar="FILE.png", help="The PNG file to write.", show_default=False),
     ],
     episodes: Annotated[int, typer.Option(min=1, help="Episodes to draw (of a recording: its first N).")] = 9,
     checkpoint: Annotated[
@@ -992,13 +1003,19 @@ def render_cmd(
     """
     with user_errors():
         if target.lower().endswith(".mcap"):
+            from navrl.outputs import store_files
             from navrl.sim.render import render_recording
+            from navrl.store import resolve_store_url
 
             run_only = (("--checkpoint", checkpoint), ("--world", world), ("--seed", seed))
             given = [name for name, value in run_only if value is not None]
             if given:
                 raise NavrlError(f"{', '.join(given)}: for a run, not for a recording")
-            summary = render_recording(target, output, episodes=episodes)
+            try:  # -o must not hit the store either (the recording itself is protected too)
+                protect = store_files(resolve_store_url(store))
+            except NavrlError:  # a bad $NAVRL_STORE does not matter to a recording
+                protect = []
+            summary = render_recording(target, output, episodes=episodes, protect=protect)
         else:
             from navrl.evaluate import render_checkpoint
 
@@ -1015,9 +1032,11 @@ def render_cmd(
     if as_json:
         print_json(summary)
         return
+    from navrl.sim.render import counted
+
     counts = ", ".join(f"{n} {outcome}" for outcome, n in summary["counts"].items())
     console.print(
-        f"wrote {escape(summary['output'])}: {summary['episodes']} episodes in {escape(summary['world'])} "
+        f"wrote {escape(summary['output'])}: {counted(summary['episodes'])} in {escape(summary['world'])} "
         f"({counts}; {'one panel per episode' if summary['layout'] == 'panels' else 'one map'})",
         highlight=False,
         soft_wrap=True,

@@ -22,8 +22,6 @@ import dataclasses
 import difflib
 import json
 import math
-import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +32,7 @@ import numpy as np
 from navrl.config import flatten, parse_value
 from navrl.errors import NavrlError
 from navrl.evaluate import EVAL_SEED_OFFSET, VALIDATION_SEED_OFFSET, validation_seed
+from navrl.outputs import atomic_output, cannot_write
 from navrl.stats import Improvement, bootstrap_ci, iqm, mean_se, probability_of_improvement
 from navrl.store import Evaluation, MetricSeries, Run, Store
 
@@ -590,9 +589,12 @@ def _curves(group: Group) -> tuple[np.ndarray, np.ndarray] | None:
     return np.array(common), values
 
 
-def plot(comparison: Comparison, path: str | Path) -> Path:
+def plot(comparison: Comparison, path: str | Path, *, protect: Iterable[str | Path] = ()) -> Path:
     """Learning curves (periodic evaluation vs env steps, mean and 95% bootstrap band per
-    group) beside the per-group scores (IQM with its interval, one dot per run); PNG."""
+    group) beside the per-group scores (IQM with its interval, one dot per run); PNG.
+
+    ``protect``: files the PNG must not replace (the store's, see :func:`navrl.outputs.store_files`).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -633,25 +635,18 @@ def plot(comparison: Comparison, path: str | Path) -> Path:
         for ax in (left, right):
             ax.set_ylim(-0.02, 1.02)
     fig.tight_layout()
-    return _save_atomically(fig, path)
+    return _save_atomically(fig, path, protect)
 
 
-def _save_atomically(fig: Any, path: Path) -> Path:
+def _save_atomically(fig: Any, path: Path, protect: Iterable[str | Path]) -> Path:
     """Write the figure beside ``path`` and rename it in place: no half-written PNG."""
     import matplotlib.pyplot as plt
 
     try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", suffix=".png.tmp")
+        with atomic_output(path, protect=protect) as temp:
+            fig.savefig(temp, format="png", dpi=110)
     except OSError as exc:
-        plt.close(fig)
-        raise NavrlError(f"cannot write {path}: {exc.strerror or exc}") from None
-    try:
-        with os.fdopen(fd, "wb") as out:
-            fig.savefig(out, format="png", dpi=110)
-        os.replace(tmp, path)
-    except OSError as exc:
-        Path(tmp).unlink(missing_ok=True)
-        raise NavrlError(f"cannot write {path}: {exc.strerror or exc}") from None
+        raise cannot_write(path, exc) from None
     finally:
         plt.close(fig)
     return path

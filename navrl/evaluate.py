@@ -335,11 +335,13 @@ def evaluate_checkpoint(
     ``which`` is ``best``, ``last`` or a step. ``world`` evaluates in another world than the
     run's (transfer). ``stochastic`` keeps the exploration the run had at that step.
     ``record`` also writes the episodes to this MCAP file (:mod:`navrl.sim.record`): the path
-    is checked before any episode runs, and the file appears only once the evaluation is
-    stored; a failure leaves neither. Recording changes no result.
+    is checked before any episode runs (it must not be one of the store's files), and the file
+    appears only once the evaluation is stored; a failure leaves neither. Recording changes no
+    result.
     """
     from contextlib import nullcontext
 
+    from navrl.outputs import store_files
     from navrl.sim.record import McapRecording, TraceCollector
 
     loaded = load_checkpoint_policy(store, run_ref, which=which, world=world, stochastic=stochastic)
@@ -360,6 +362,7 @@ def evaluate_checkpoint(
                 "deterministic": not stochastic,
             },
             extras=loaded.extras,
+            protect=store_files(store.url),
         )
     with recording if recording is not None else nullcontext():
         result = evaluate_policy(
@@ -393,10 +396,14 @@ def render_checkpoint(
     seed: int = 0,
 ) -> dict[str, Any]:
     """Draw the trajectories of the test episodes `navrl eval` would run (same seeds,
-    deterministic policy) to a PNG; the evaluation is not stored. Returns what it drew."""
+    deterministic policy) to a PNG; the evaluation is not stored. Returns what it drew.
+
+    ``output`` is checked before any episode runs (it must not be one of the store's files);
+    the PNG appears only when complete."""
     from navrl.errors import NavrlError
-    from navrl.sim.record import TraceCollector, output_file
-    from navrl.sim.render import MAX_PANELS, picture_summary, save_trajectories_png
+    from navrl.outputs import check_output, store_files
+    from navrl.sim.record import TraceCollector
+    from navrl.sim.render import MAX_PANELS, counted, picture_summary, save_trajectories_png
 
     loaded = load_checkpoint_policy(store, run_ref, which=which, world=world)
     run, checkpoint, sim_config = loaded.run, loaded.checkpoint, loaded.config.sim
@@ -406,18 +413,24 @@ def render_checkpoint(
             f"world '{arena.name}' changes its layout every episode, so each episode gets a panel: "
             f"draw at most {MAX_PANELS} (--episodes)"
         )
-    with output_file(output) as tmp:  # checks the output before any episode runs
-        collector = TraceCollector()
-        result = evaluate_policy(
-            loaded.policy(), sim_config, episodes=episodes, seed=eval_seed(seed), observer=collector
-        )
-        title = (
-            f"run {run.id} ({run.name}), checkpoint at {checkpoint.step:,} steps: "
-            f"{episodes} test episodes in {arena.name}"
-        )
-        save_trajectories_png(
-            arena, collector.traces, tmp, goal_radius_m=sim_config.task.goal_radius_m, title=title
-        )
+    protect = store_files(store.url)
+    check_output(output, protect=protect)
+    collector = TraceCollector()
+    result = evaluate_policy(
+        loaded.policy(), sim_config, episodes=episodes, seed=eval_seed(seed), observer=collector
+    )
+    title = (
+        f"run {run.id} ({run.name}), checkpoint at {checkpoint.step:,} steps: "
+        f"{counted(episodes, 'test episode')} in {arena.name}"
+    )
+    save_trajectories_png(
+        arena,
+        collector.traces,
+        output,
+        goal_radius_m=sim_config.task.goal_radius_m,
+        title=title,
+        protect=protect,
+    )
     return picture_summary(
         Path(output),
         collector.traces,

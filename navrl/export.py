@@ -9,15 +9,21 @@ the action post-processing inside the graph, so a robot needs nothing of navrl t
 * TD3: ``action`` = the actor's tanh output in [-1, 1]^2 → ``command``, scaled exactly as the
   env's :class:`~navrl.sim.robot.ActionMap` does it (clip to [-1, 1], then v and ω).
 
-``command`` (B, 2) float32 is ``[v_mps, omega_radps]``, held for one control period. A JSON
+``command`` (B, 2) float32 is ``[v_mps, omega_radps]``, held for one control period.
+
+A real laser driver reports +inf for "no return" and NaN for an invalid beam, which the env
+never does: the graph first makes the lidar slots finite and in the env's range
+(:func:`sanitise_lidar`), and a policy output that is still NaN (a NaN among the other
+features) gives the command ``[0, 0]``, stop, never a NaN velocity. A JSON
 sidecar (``FILE.json``) beside the file describes the observation, the action, the run and
 checkpoint, the inputs and outputs, the file's sha256 and the parity figures.
 
 Before anything is written, the exported file is loaded back the way a user would load it
 (onnxruntime, ``torch.jit.load``, or the state dict into a rebuilt module) and run on env
 observations from seeded episodes; it must agree with the torch policy followed by the env's
-own action mapping. The file and its sidecar are written to temporary names in the target
-folder and renamed once that holds, so a failed export leaves nothing behind.
+own action mapping. Both output paths are checked first (:mod:`navrl.outputs`: not the
+store, not a directory or a device); the file and its sidecar are written to temporary names
+beside them and renamed once that holds, so a failed export leaves the old files as they were.
 
 Shape suffixes: B batch, O observation size, A discrete actions.
 """
@@ -29,8 +35,6 @@ import copy
 import hashlib
 import json
 import logging
-import os
-import secrets
 import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -48,8 +52,9 @@ from navrl.config import NetworkConfig, RunConfig, from_dict, to_dict
 from navrl.errors import NavrlError
 from navrl.learners import DQN
 from navrl.learners.networks import actor_network, q_network
+from navrl.outputs import PathLike, atomic_outputs, cannot_write, store_files
 from navrl.sim.env import NavSim
-from navrl.sim.robot import ActionMap
+from navrl.sim.robot import ActionMap, ObsLayout
 from navrl.store import Checkpoint, Run, Store
 
 FORMATS = ("onnx", "torchscript", "state-dict")
@@ -79,49 +84,93 @@ Runner = Callable[[np.ndarray], Outputs]
 
 # --- the exported modules ---------------------------------------------------------------
 
+LIDAR_INVALID_INPUT = (
+    "inside the model, before the network: NaN -> 0.0 (an invalid beam: an obstacle at zero range, "
+    "the conservative reading), +inf -> 1.0 (no return: max range), -inf -> 0.0, then every lidar "
+    "slot clamped to [0, 1], the env's own range; the other features are used as given"
+)
+COMMAND_INVALID_OUTPUT = (
+    "where the policy output is NaN (a NaN among the other features), command = [0, 0]: stop"
+)
+
+
+def sanitise_lidar(obs_BO: torch.Tensor, lidar: tuple[int, int]) -> torch.Tensor:
+    """obs_BO with the lidar slots ``lidar`` = (start, stop) finite and in [0, 1] (see
+    :data:`LIDAR_INVALID_INPUT`); env observations, finite and in range, pass unchanged."""
+    start, stop = lidar
+    ranges_BL = obs_BO[:, start:stop]
+    ranges_BL = torch.where(torch.isnan(ranges_BL), torch.zeros_like(ranges_BL), ranges_BL)
+    parts = [obs_BO[:, :start], ranges_BL.clamp(0.0, 1.0), obs_BO[:, stop:]]
+    return torch.cat([p for p in parts if p.shape[1] > 0], dim=1)  # the widths are constants
+
+
+def _stop_where_nan(output_BX: torch.Tensor, command_B2: torch.Tensor) -> torch.Tensor:
+    """``command_B2`` with [0, 0] in the rows whose ``output_BX`` holds a NaN (see
+    :data:`COMMAND_INVALID_OUTPUT`); clip and ArgMax need not propagate NaN, this does not rely on it."""
+    nan_B1 = torch.isnan(output_BX).any(dim=1, keepdim=True)
+    return torch.where(nan_B1, torch.zeros_like(command_B2), command_B2)
+
 
 class DiscreteCommandPolicy(nn.Module):
     """obs_BO -> (command_B2, action_B, q_values_BA): the greedy action and its row of the table."""
 
-    def __init__(self, q_net: nn.Module, table_A2: torch.Tensor) -> None:
+    def __init__(self, q_net: nn.Module, table_A2: torch.Tensor, *, lidar: tuple[int, int]) -> None:
         super().__init__()
         self.q_net = q_net
+        self.lidar = lidar
         self.register_buffer("table_A2", table_A2.to(torch.float32))
 
     def forward(self, obs_BO: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        q_BA = self.q_net(obs_BO)
+        q_BA = self.q_net(sanitise_lidar(obs_BO, self.lidar))
         action_B = q_BA.argmax(dim=1)  # the first of equal maxima, as DQN.act and ONNX ArgMax
-        return self.table_A2[action_B], action_B, q_BA
+        return _stop_where_nan(q_BA, self.table_A2[action_B]), action_B, q_BA
 
 
 class ContinuousCommandPolicy(nn.Module):
     """obs_BO -> (command_B2, action_B2): the actor's action and the env's scaling of it."""
 
     def __init__(
-        self, actor: nn.Module, *, v_min_mps: float, v_max_mps: float, omega_max_radps: float
+        self,
+        actor: nn.Module,
+        *,
+        lidar: tuple[int, int],
+        v_min_mps: float,
+        v_max_mps: float,
+        omega_max_radps: float,
     ) -> None:
         super().__init__()
         self.actor = actor
+        self.lidar = lidar
         self.v_min_mps, self.v_max_mps, self.omega_max_radps = v_min_mps, v_max_mps, omega_max_radps
 
     def forward(self, obs_BO: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        action_B2 = self.actor(obs_BO)
+        action_B2 = self.actor(sanitise_lidar(obs_BO, self.lidar))
         # ActionMap.commands: clip to [-1, 1], v = v_min + (a0 + 1)/2 (v_max - v_min), ω = a1 ω_max.
         # (TD3.to_env_action maps [-1, 1] to the env's Box, which is [-1, 1] too: the identity.)
         a_B2 = action_B2.clamp(-1.0, 1.0)
         v_B = self.v_min_mps + (a_B2[:, 0] + 1.0) * 0.5 * (self.v_max_mps - self.v_min_mps)
         omega_B = a_B2[:, 1] * self.omega_max_radps
-        return torch.stack((v_B, omega_B), dim=1), action_B2
+        return _stop_where_nan(action_B2, torch.stack((v_B, omega_B), dim=1)), action_B2
 
 
-def command_policy(learner: Learner, actions: ActionMap) -> nn.Module:
-    """The module to export: a copy of the learner's policy with the env's action mapping after it."""
+def _lidar_slots(layout: ObsLayout) -> tuple[int, int]:
+    return layout.lidar.start, layout.lidar.stop
+
+
+def command_policy(learner: Learner, actions: ActionMap, layout: ObsLayout) -> nn.Module:
+    """The module to export: a copy of the learner's policy, the lidar of ``layout`` made finite
+    before it and the env's action mapping after it."""
     policy = copy.deepcopy(learner.policy).cpu()
+    lidar = _lidar_slots(layout)
     if isinstance(learner, DQN):
-        module: nn.Module = DiscreteCommandPolicy(policy, torch.tensor(actions.table()))
+        module: nn.Module = DiscreteCommandPolicy(policy, torch.tensor(actions.table()), lidar=lidar)
     else:
         module = ContinuousCommandPolicy(
-            policy, v_min_mps=actions.v_min, v_max_mps=actions.v_max, omega_max_radps=actions.w_max
+            policy,
+            lidar=lidar,
+            v_min_mps=actions.v_min,
+            v_max_mps=actions.v_max,
+            omega_max_radps=actions.w_max,
         )
     return module.eval().requires_grad_(False)
 
@@ -177,13 +226,14 @@ def write_torchscript(module: nn.Module, obs_size: int, algo: str, path: Path) -
 
 
 def state_dict_payload(
-    module: nn.Module, cfg: RunConfig, actions: ActionMap, obs_size: int
+    module: nn.Module, cfg: RunConfig, actions: ActionMap, layout: ObsLayout
 ) -> dict[str, Any]:
     """The state-dict file's contents: weights plus what rebuilds the module (plain data only)."""
     payload: dict[str, Any] = {
         "format": STATE_DICT_FORMAT,
         "algo": cfg.algo,
-        "obs_size": obs_size,
+        "obs_size": layout.size,
+        "lidar": list(_lidar_slots(layout)),
         "input_name": INPUT_NAME,
         "output_names": list(output_names(cfg.algo)),
         "state_dict": {k: v.detach().clone() for k, v in module.state_dict().items()},
@@ -210,14 +260,17 @@ def policy_from_state_dict(payload: dict[str, Any]) -> nn.Module:
         raise NavrlError(f"not a navrl state-dict export (format {payload.get('format')!r})")
     network = from_dict(NetworkConfig, payload["network"])
     obs_size = int(payload["obs_size"])
+    start, stop = payload.get("lidar", (0, 0))  # files written before navrl sanitised the lidar: none
+    lidar = (int(start), int(stop))
     module: nn.Module
     if payload["algo"] == "dqn":
         n_actions = int(payload["n_actions"])
         q_net = q_network(obs_size, n_actions, network, dueling=bool(payload["dueling"]))
-        module = DiscreteCommandPolicy(q_net, torch.zeros(n_actions, 2))
+        module = DiscreteCommandPolicy(q_net, torch.zeros(n_actions, 2), lidar=lidar)
     else:
         module = ContinuousCommandPolicy(
             actor_network(obs_size, 2, network),
+            lidar=lidar,
             v_min_mps=float(payload["v_min_mps"]),
             v_max_mps=float(payload["v_max_mps"]),
             omega_max_radps=float(payload["omega_max_radps"]),
@@ -424,28 +477,9 @@ def default_output(run_name: str, step: int, fmt: str) -> Path:
     return Path(f"{run_name}-{step}{SUFFIXES[fmt]}")
 
 
-def sidecar_path(path: Path) -> Path:
-    return path.with_name(path.name + ".json")
-
-
-def _check_output(path: Path) -> None:
-    if path.is_dir():
-        raise NavrlError(f"cannot write {path}: it is a directory; give a file name with -o")
-    if not path.parent.is_dir():
-        raise NavrlError(f"cannot write {path}: the directory {path.parent} does not exist")
-
-
-def _reserve_temp(path: Path) -> Path:
-    """An empty, new file beside ``path`` (same file system, so it renames atomically onto it).
-
-    Unlike ``tempfile``'s 0600 files it gets the permissions of any new file (umask applies).
-    """
-    temp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
-    try:
-        os.close(os.open(temp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
-    except OSError as exc:
-        raise NavrlError(f"cannot write {path}: {exc.strerror or exc}") from None
-    return temp
+def sidecar_path(path: PathLike) -> Path:
+    """``FILE.json`` beside ``FILE``."""
+    return Path(f"{path}.json")
 
 
 def file_sha256(path: Path) -> str:
@@ -509,14 +543,14 @@ def _action_spec(algo: str, actions: ActionMap) -> dict[str, Any]:
     if algo == "dqn":
         return {
             "kind": "discrete",
-            "command": "command = table[argmax(q_values)]",
+            "command": f"command = table[argmax(q_values)]; {COMMAND_INVALID_OUTPUT}",
             "table": [{"index": i, "v_mps": v, "omega_radps": w} for i, (v, w) in enumerate(actions.table())],
         }
     return {
         "kind": "continuous",
         "command": (
             "a = clip(action, -1, 1); v_mps = v_min_mps + (a[0] + 1) / 2 * (v_max_mps - v_min_mps); "
-            "omega_radps = a[1] * omega_max_radps"
+            f"omega_radps = a[1] * omega_max_radps; {COMMAND_INVALID_OUTPUT}"
         ),
         "v_min_mps": actions.v_min,
         "v_max_mps": actions.v_max,
@@ -531,7 +565,7 @@ def write_exported(module: nn.Module, fmt: str, cfg: RunConfig, sim: NavSim, pat
     elif fmt == "torchscript":
         write_torchscript(module, obs_size, cfg.algo, path)
     else:
-        torch.save(state_dict_payload(module, cfg, sim.actions, obs_size), path)
+        torch.save(state_dict_payload(module, cfg, sim.actions, sim.obs_layout), path)
 
 
 def describe_export(
@@ -550,6 +584,7 @@ def describe_export(
         "inputs": inputs,
         "outputs": outputs,
         "observation": _observation_spec(sim),
+        "invalid_input": {"lidar": LIDAR_INVALID_INPUT, "command": COMMAND_INVALID_OUTPUT},
         "action": _action_spec(cfg.algo, sim.actions),
         "control_period_s": cfg.sim.robot.control_period_s,
     }
@@ -561,11 +596,13 @@ def export_checkpoint(
     *,
     which: str = "best",
     fmt: str = "onnx",
-    output: Path | None = None,
+    output: PathLike | None = None,
 ) -> ExportResult:
-    """Export a stored checkpoint's policy to ``output`` (default: see :func:`default_output`).
+    """Export a stored checkpoint's policy to ``output`` (default: see :func:`default_output`)
+    and its sidecar beside it.
 
-    Raises NavrlError for a bad run, checkpoint, format or output path, a missing ONNX
+    Raises NavrlError for a bad run, checkpoint, format or output path (either file: see
+    :func:`navrl.outputs.check_output`; the store's files are protected), a missing ONNX
     package, or a failed parity check; nothing is written then.
     """
     if fmt not in FORMATS:
@@ -573,44 +610,34 @@ def export_checkpoint(
     if fmt == "onnx":
         require_onnx()
     run, checkpoint = policy_checkpoint(store, run_ref, which)
-    path = output if output is not None else default_output(run.name, checkpoint.step, fmt)
-    _check_output(path)
-    meta_path = sidecar_path(path)
+    given = output if output is not None else default_output(run.name, checkpoint.step, fmt)
+    path, meta_path = Path(given), sidecar_path(given)
     cfg = from_dict(RunConfig, run.config)
 
-    temps: list[Path] = []
-    sim = NavSim(cfg.sim, PARITY_ROBOTS)
     try:
-        temps.append(_reserve_temp(path))
-        temps.append(_reserve_temp(meta_path))
-        learner = load_policy(store, checkpoint, cfg, sim.observation_space, sim.actions.space)
-        write_exported(command_policy(learner, sim.actions), fmt, cfg, sim, temps[0])
-        runner = load_exported(temps[0], fmt, cfg.algo)
-        parity = check_parity(runner, learner, sim.actions, sample_observations(sim, learner))
-        if not parity.ok:
-            raise NavrlError(
-                f"parity check failed, nothing written: {parity.describe()} (tolerance {parity.tolerance:g})"
-            )
-        sidecar = {
-            "format": SIDECAR_FORMAT,
-            "format_version": SIDECAR_VERSION,
-            "file": path.name,
-            "file_format": fmt,
-            "sha256": file_sha256(temps[0]),
-            **describe_export(fmt, cfg, sim, run, checkpoint),
-            "parity": parity.to_dict(),
-        }
-        temps[1].write_text(json.dumps(sidecar, indent=2, allow_nan=False) + "\n")
-        os.replace(temps[0], path)
-        try:
-            os.replace(temps[1], meta_path)
-        except OSError:
-            path.unlink(missing_ok=True)  # no model without its sidecar
-            raise
+        with (
+            atomic_outputs([given, meta_path], protect=store_files(store.url)) as (model_tmp, meta_tmp),
+            contextlib.closing(NavSim(cfg.sim, PARITY_ROBOTS)) as sim,
+        ):
+            learner = load_policy(store, checkpoint, cfg, sim.observation_space, sim.actions.space)
+            write_exported(command_policy(learner, sim.actions, sim.obs_layout), fmt, cfg, sim, model_tmp)
+            runner = load_exported(model_tmp, fmt, cfg.algo)
+            parity = check_parity(runner, learner, sim.actions, sample_observations(sim, learner))
+            if not parity.ok:
+                raise NavrlError(
+                    f"parity check failed, nothing written: {parity.describe()} "
+                    f"(tolerance {parity.tolerance:g})"
+                )
+            sidecar = {
+                "format": SIDECAR_FORMAT,
+                "format_version": SIDECAR_VERSION,
+                "file": path.name,
+                "file_format": fmt,
+                "sha256": file_sha256(model_tmp),
+                **describe_export(fmt, cfg, sim, run, checkpoint),
+                "parity": parity.to_dict(),
+            }
+            meta_tmp.write_text(json.dumps(sidecar, indent=2, allow_nan=False) + "\n")
     except OSError as exc:  # a full disk, a folder that became read-only ...
-        raise NavrlError(f"cannot write {path}: {exc.strerror or exc}") from None
-    finally:
-        sim.close()
-        for temp in temps:
-            temp.unlink(missing_ok=True)
+        raise cannot_write(path, exc) from None
     return ExportResult(path=path, sidecar_path=meta_path, parity=parity, sidecar=sidecar)

@@ -210,7 +210,7 @@ def test_plot_is_a_real_png(ablation: Store, tmp_path: Path) -> None:
     assert image.ndim == 3 and image.shape[0] > 300 and image.shape[1] > 600
     colours = {tuple(px) for px in (image[..., :3].reshape(-1, 3) * 255).astype(int)[::7]}
     assert len(colours) > 20  # curves, bands, bars, text: not a blank canvas
-    assert list(tmp_path.glob("*.tmp")) == []
+    assert not [p.name for p in tmp_path.iterdir() if p.name.endswith((".tmp", ".part"))]
 
 
 def test_groups_in_different_worlds_get_no_probability_but_no_crash(store: Store) -> None:
@@ -332,9 +332,14 @@ def test_cli_markdown(ablation: Store) -> None:
         (["compare", "--metric", "sucess_rate"], "did you mean 'success_rate'"),
         (["compare", "--eval", "latest"], "--eval must be one of"),
         (["compare", "--plot", "/nonexistent-dir/c.png"], "cannot write /nonexistent-dir/c.png"),
+        (["compare", "--plot", "runs.db"], "the command uses that file itself"),
+        (["compare", "--plot", "c.png/"], "cannot write c.png/"),
     ],
 )
-def test_cli_bad_input_is_one_line(ablation: Store, args: list[str], message: str) -> None:
+def test_cli_bad_input_is_one_line(
+    ablation: Store, tmp_path: Path, monkeypatch, args: list[str], message: str
+) -> None:
+    monkeypatch.chdir(tmp_path)  # beside the store, runs.db
     code, out = cli(*args, "--store", ablation.url)
     assert code == 1
     assert message in out and len(out.strip().splitlines()) == 1 and "Traceback" not in out

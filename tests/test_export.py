@@ -16,6 +16,7 @@ from gymnasium.utils import seeding
 from typer.testing import CliRunner
 
 import navrl.export
+import navrl.outputs
 from navrl.checkpoints import load_policy_weights, make_learner
 from navrl.cli import app
 from navrl.config import RunConfig, from_dict
@@ -208,6 +209,44 @@ def test_export_matches_the_policy_and_the_env_action_map(
         assert sidecar["parity"]["discrete_actions_identical"] is None
     assert sidecar["parity"]["observations"] == 1000
     assert 0 <= sidecar["parity"]["max_abs_command_diff"] <= 1e-5
+    assert "+inf -> 1.0" in sidecar["invalid_input"]["lidar"]
+    assert "[0, 0]" in sidecar["invalid_input"]["command"]
+    check_invalid_inputs(lambda o: run_exported(path, fmt, algo, o), obs, layout["fields"]["lidar"])
+
+
+def check_invalid_inputs(run, obs: np.ndarray, lidar: list[int]) -> None:
+    """What a laser driver reports beside the env's ranges: inf for no return, NaN for invalid."""
+    start, stop = lidar
+    base = obs[:6].copy()
+
+    def with_lidar(values: float | np.ndarray) -> np.ndarray:
+        out = base.copy()
+        out[:, start:stop] = values
+        return out
+
+    def same(a: np.ndarray, b: np.ndarray) -> None:
+        got, want = run(a), run(b)
+        assert all(np.isfinite(got["command"]).all() for got in (got, want))
+        for name in got:
+            np.testing.assert_array_equal(got[name], want[name], err_msg=name)
+
+    same(with_lidar(np.inf), with_lidar(1.0))  # no return: max range (DQN: the same action)
+    same(with_lidar(np.nan), with_lidar(0.0))  # invalid: an obstacle at zero range
+    same(with_lidar(-np.inf), with_lidar(0.0))
+    mixed = base.copy()
+    mixed[:, start:stop:4] = np.inf
+    mixed[:, start + 1 : stop : 4] = np.nan
+    mixed[:, start + 2 : stop : 4] = 7.5
+    mixed[:, start + 3 : stop : 4] = -2.0
+    clean = np.clip(np.nan_to_num(mixed, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+    clean[:, stop:] = base[:, stop:]
+    same(mixed, clean)
+    # A NaN among the other features cannot be cleaned: the command is [0, 0], stop.
+    broken = base.copy()
+    broken[:, stop] = np.nan
+    command = run(broken)["command"]
+    assert command.dtype == np.float32
+    np.testing.assert_array_equal(command, np.zeros((len(base), 2), np.float32))
 
 
 def test_default_output_name_and_json(db: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -239,7 +278,7 @@ def assert_one_line_failure(code: int, out: str, *needles: str) -> None:
     ("args", "needle"),
     [
         (["nope"], "nope"),
-        (["untrained"], "no best checkpoint"),
+        (["untrained"], "no checkpoint yet"),
         (["untrained", "--checkpoint", "last"], "no checkpoint yet"),
         (["dq", "--checkpoint", "soon"], "use best, last or a step number"),
         (["dq", "--checkpoint", "123"], "no checkpoint at step 123"),
@@ -257,7 +296,7 @@ def test_unwritable_output_paths(db: str, tmp_path: Path) -> None:
     a_file.write_text("")
     for output, needle in [
         (tmp_path / "missing" / "nav.pt", "does not exist"),
-        (a_file / "nav.pt", "does not exist"),
+        (a_file / "nav.pt", "is not a directory"),
         (tmp_path, "is a directory"),
     ]:
         code, out = cli(
@@ -265,6 +304,41 @@ def test_unwritable_output_paths(db: str, tmp_path: Path) -> None:
         )
         assert_one_line_failure(code, out, "cannot write", needle)
     assert list(tmp_path.iterdir()) == [a_file]
+
+
+def test_outputs_that_would_replace_the_store_a_device_or_hit_a_folder_fail_first(
+    db: str, tmp_path: Path
+) -> None:
+    old = tmp_path / "y.onnx"
+    old.write_text("the previous model")
+    (tmp_path / "y.onnx.json").mkdir()  # the sidecar's name is taken by a directory
+    outputs = [
+        (db, "the command uses that file itself"),
+        (f"{db}-wal", "the command uses that file itself"),
+        (str(old), "y.onnx.json: it is a directory"),
+        (f"{tmp_path}/x.onnx/", "a name ending in '/'"),
+    ]
+    if Path("/dev/null").exists():
+        outputs.append(("/dev/null", "not a regular file (a character device)"))
+    for output, needle in outputs:
+        code, out = cli("export", "checkpoint", "dq", "--format", "torchscript", "-o", output, "--store", db)
+        assert_one_line_failure(code, out, "cannot write", needle)
+    assert old.read_text() == "the previous model"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["y.onnx", "y.onnx.json"]
+    with Store.open(db) as st:
+        assert st.get_run("dq").name == "dq"
+
+
+def test_exported_files_get_the_mode_of_new_files(db: str, tmp_path: Path) -> None:
+    target = str(tmp_path / "a.pt")
+    old = os.umask(0o022)
+    try:
+        code, out = cli("export", "checkpoint", "td", "--format", "torchscript", "-o", target, "--store", db)
+    finally:
+        os.umask(old)
+    assert code == 0, out
+    for name in ("a.pt", "a.pt.json"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o644
 
 
 @pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="root writes into read-only folders")
@@ -288,7 +362,7 @@ def test_a_failing_write_leaves_no_file(db: str, tmp_path: Path, monkeypatch: py
     def full_disk(src: object, dst: object) -> None:
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(navrl.export.os, "replace", full_disk)
+    monkeypatch.setattr(navrl.outputs.os, "replace", full_disk)
     code, out = cli(
         "export", "checkpoint", "td", "--format", "torchscript", "-o", str(tmp_path / "a.pt"), "--store", db
     )
@@ -314,8 +388,8 @@ def test_parity_check_fails_when_the_exported_model_differs(
     """Corrupt the module before it is exported: the check must catch it and write nothing."""
     original = navrl.export.command_policy
 
-    def corrupted(learner, actions):
-        module = original(learner, actions)
+    def corrupted(*args):
+        module = original(*args)
         with torch.no_grad():  # negate the output layer: argmax becomes argmin, the action flips
             for param in list(module.parameters())[-2:]:
                 param.neg_()

@@ -390,3 +390,115 @@ def test_a_failure_after_the_episodes_leaves_no_file_and_no_evaluation(
         monkeypatch.undo()
         assert len(st.list_evaluations("dqn")) == before
     assert list(tmp_path.iterdir()) == []
+
+
+# -- outputs that must not be written ----------------------------------------------------------
+
+
+def test_no_output_replaces_the_store_or_the_recording(runs: dict[str, str], tmp_path: Path) -> None:
+    db = runs["db"]
+    with Store.open(db) as st:
+        before = len(st.list_evaluations("dqn"))
+    store_bytes = Path(db).read_bytes()
+    for output in (db, f"{db}-wal", f"{db}-shm"):
+        code, out = cli("eval", "dqn", "--episodes", "1", "--record", output, "--store", db)
+        assert code == 1 and "the command uses that file itself" in out and len(out.strip().splitlines()) == 1
+        code, out = cli("render", "dqn", "--episodes", "1", "-o", output, "--store", db)
+        assert code == 1 and "the command uses that file itself" in out, out
+    assert Path(db).read_bytes() == store_bytes
+    with Store.open(db) as st:
+        assert len(st.list_evaluations("dqn")) == before
+
+    recording = tmp_path / "x.mcap"
+    code, out = cli("eval", "td3", "--episodes", "1", "--record", str(recording), "--store", db)
+    assert code == 0 and f"recorded 1 episode to {recording}" in out, out
+    kept, store_bytes = recording.read_bytes(), Path(db).read_bytes()  # that evaluation is stored
+    code, out = cli("render", str(recording), "-o", str(recording))
+    assert code == 1 and "the command uses that file itself" in out, out
+    (tmp_path / "link.png").symlink_to(recording)
+    code, out = cli("render", str(recording), "-o", str(tmp_path / "link.png"))
+    assert code == 1 and "a link to" in out and "uses that file itself" in out, out
+    code, out = cli("render", str(recording), "-o", db, "--store", db)  # the store, though unused
+    assert code == 1 and "the command uses that file itself" in out, out
+    code, out = cli("render", str(recording), "-o", str(tmp_path / "one.png"))
+    assert code == 0 and "1 episode in pillars" in out, out
+    assert recording.read_bytes() == kept and Path(db).read_bytes() == store_bytes
+
+
+@pytest.mark.parametrize("output", ["dir/", "fifo", "/dev/null"])
+def test_a_special_record_path_is_refused(runs: dict[str, str], tmp_path: Path, output: str) -> None:
+    if output == "fifo":
+        os.mkfifo(tmp_path / "fifo")
+    if output == "/dev/null" and not Path(output).exists():
+        pytest.skip("no /dev/null")
+    target = output if output.startswith("/") else f"{tmp_path}/{output}"
+    code, out = cli("eval", "dqn", "--episodes", "1", "--record", target, "--store", runs["db"])
+    assert code == 1 and "cannot write" in out and len(out.strip().splitlines()) == 1, out
+    assert sorted(p.name for p in tmp_path.iterdir()) == (["fifo"] if output == "fifo" else [])
+
+
+def _synthetic_traces(n: int) -> list[EpisodeTrace]:
+    from navrl.sim.worlds import Box
+
+    return [
+        EpisodeTrace(
+            index=k,
+            seed=k,
+            boxes=(Box((0.3 * k, 0.0), (0.3, 0.3)),),  # a layout per episode: one panel each
+            cylinders=(),
+            goal_m=(1.0, 0.0),
+            poses=np.array([[-1.0, 0.0, 0.0], [0.0, 0.2, 0.0]]),
+            outcome="success",
+            episode_return=1.0,
+            path_length_m=1.0,
+        )
+        for k in range(n)
+    ]
+
+
+def _assert_inside_and_clear(fig, artists: list[Any]) -> None:
+    """Each artist lies within the figure and overlaps no map."""
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    maps = [ax.get_window_extent(renderer) for ax in fig.axes if ax.has_data()]
+    for artist in artists:
+        box = artist.get_window_extent(renderer)
+        assert fig.bbox.x0 <= box.x0 and box.x1 <= fig.bbox.x1, (artist, box, fig.bbox)
+        assert fig.bbox.y0 <= box.y0 and box.y1 <= fig.bbox.y1, (artist, box, fig.bbox)
+        assert not any(box.overlaps(m) for m in maps), artist
+
+
+TITLE = "run 12 (a-long-run-name-here), checkpoint at 100,000 steps: 2 test episodes in the world"
+
+
+@pytest.mark.parametrize(
+    ("world", "episodes"), [("corridor", 2), ("corridor", 5), ("boxes", 2), ("boxes", 9)]
+)
+def test_panels_keep_the_title_and_the_legend_inside_the_figure(world: str, episodes: int) -> None:
+    import matplotlib.pyplot as plt
+
+    from navrl.sim.render import trajectories_figure
+    from navrl.sim.worlds import get_world
+
+    fig = trajectories_figure(get_world(world), _synthetic_traces(episodes), goal_radius_m=0.3, title=TITLE)
+    try:
+        assert len(fig.legends) == 1
+        _assert_inside_and_clear(fig, [fig._suptitle, fig.legends[0]])
+    finally:
+        plt.close(fig)
+
+
+def test_a_tall_world_keeps_its_title_inside_the_figure() -> None:
+    import dataclasses
+
+    import matplotlib.pyplot as plt
+
+    from navrl.sim.render import trajectories_figure
+    from navrl.sim.worlds import get_world
+
+    tall = dataclasses.replace(get_world("corridor"), size_m=(2.4, 10.0))  # as a world file could be
+    fig = trajectories_figure(tall, _synthetic_traces(1), goal_radius_m=0.3, title=TITLE)
+    try:
+        _assert_inside_and_clear(fig, [fig.axes[0].title])
+    finally:
+        plt.close(fig)

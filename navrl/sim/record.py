@@ -25,19 +25,16 @@ in episode order, :data:`EPISODE_GAP_S` apart, from time 0; log and publish time
 time in ns. A metadata record ``navrl`` names the run, checkpoint, world and settings.
 
 The file is written beside its path under a temporary name and appears, renamed, only when
-the recording is committed. This module takes plain data (a config, arrays, a NavSim's
-state); it knows nothing of learners or the store.
+the recording is committed (:mod:`navrl.outputs`). This module takes plain data (a config,
+arrays, a NavSim's state); it knows nothing of learners or the store.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from bisect import bisect_right
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
@@ -46,6 +43,7 @@ import numpy as np
 
 from navrl.config import SimConfig
 from navrl.errors import NavrlError
+from navrl.outputs import PathLike, atomic_output, cannot_write
 from navrl.sim.bullet import OBSTACLE_HALF_HEIGHT_M, SCAN_HEIGHT_M
 from navrl.sim.robot import beam_angles
 from navrl.sim.worlds import Box, Cylinder, World, get_world, layout_shapes
@@ -426,65 +424,6 @@ class TraceCollector:
 
 
 # ---------------------------------------------------------------------------------------
-# Output files: checked before any work, written beside, renamed when complete
-# ---------------------------------------------------------------------------------------
-
-
-def _cannot_write(path: Path, exc: OSError) -> NavrlError:
-    if isinstance(exc, FileNotFoundError) and not path.parent.exists():
-        return NavrlError(f"cannot write '{path}': directory '{path.parent}' does not exist")
-    if isinstance(exc, NotADirectoryError) or (path.parent.exists() and not path.parent.is_dir()):
-        return NavrlError(f"cannot write '{path}': '{path.parent}' is not a directory")
-    return NavrlError(f"cannot write '{path}': {(exc.strerror or str(exc)).lower()}")
-
-
-def open_beside(path: str | Path) -> tuple[Path, IO[bytes]]:
-    """A new temporary file in ``path``'s directory (the check that ``path`` can be written).
-
-    Returns its path and an open binary stream; :func:`replace` moves it onto ``path``.
-    Raises NavrlError, in one line, when the directory is missing or not writable.
-    """
-    out = Path(path)
-    if out.is_dir():
-        raise NavrlError(f"cannot write '{out}': it is a directory")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent)
-    except OSError as exc:
-        raise _cannot_write(out, exc) from None
-    return Path(tmp), os.fdopen(fd, "wb")
-
-
-def replace(tmp: Path, path: str | Path) -> None:
-    """Move a finished temporary file onto ``path`` (atomic within one directory)."""
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise _cannot_write(Path(path), exc) from None
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-@contextmanager
-def output_file(path: str | Path) -> Iterator[Path]:
-    """A temporary path beside ``path`` to write to; renamed onto ``path`` when the block
-    succeeds, removed when it fails. The directory is checked on entry."""
-    tmp, stream = open_beside(path)
-    stream.close()
-    try:
-        yield tmp
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    replace(tmp, path)
-
-
-# ---------------------------------------------------------------------------------------
 # Writing
 # ---------------------------------------------------------------------------------------
 
@@ -556,9 +495,11 @@ def _delete_all(t_ns: int) -> dict[str, Any]:
 class McapRecording:
     """An MCAP recording being written, episode by episode, in episode order.
 
-    Opening creates the temporary file (so a path that cannot be written fails before any
-    episode runs). Use it as a context manager: on a clean exit the file is finished and
-    renamed onto ``path``; on an error the temporary file is removed and ``path`` untouched.
+    Opening checks ``path`` and creates the temporary file (:func:`navrl.outputs.atomic_output`),
+    so a path that cannot be written fails before any episode runs; ``protect`` names the files
+    the recording must not replace (the run store). Use it as a context manager: on a clean
+    exit the file is finished and renamed onto ``path``; on an error the temporary file is
+    removed and ``path`` untouched.
     ``metadata`` (plain values) goes into the ``navrl`` metadata record beside the settings
     the recording reads from ``sim_config``; ``extras`` names the policy outputs each step
     carries (name -> description).
@@ -566,11 +507,12 @@ class McapRecording:
 
     def __init__(
         self,
-        path: str | Path,
+        path: PathLike,
         sim_config: SimConfig,
         *,
         metadata: dict[str, Any] | None = None,
         extras: dict[str, str] | None = None,
+        protect: Iterable[PathLike] = (),
     ) -> None:
         from mcap.writer import CompressionType, Writer
 
@@ -587,7 +529,12 @@ class McapRecording:
         self._finished = False
         angles = beam_angles(sim_config.lidar)
         self._angles = (float(angles[0]), float(angles[-1]))
-        self._tmp, self._stream = open_beside(self.path)
+        self._output = atomic_output(path, protect=protect)
+        try:
+            self._stream: IO[bytes] = open(self._output.temp, "wb")  # noqa: SIM115 (finish or discard closes it)
+        except OSError as exc:
+            self._output.discard()
+            raise cannot_write(self.path, exc) from None
         try:
             self._writer = Writer(self._stream, compression=CompressionType.ZSTD)
             self._writer.start(profile="", library=f"navrl {__version__}")
@@ -649,13 +596,13 @@ class McapRecording:
         except BaseException:
             self.discard()
             raise
-        replace(self._tmp, self.path)
+        self._output.commit()
 
     def discard(self) -> None:
         """Remove the temporary file; ``path`` stays as it was."""
         if not self._stream.closed:
             self._stream.close()
-        self._tmp.unlink(missing_ok=True)
+        self._output.discard()
 
     def finish(self) -> None:
         """Write the summary and close the temporary file (the rename waits for the exit)."""
@@ -665,7 +612,7 @@ class McapRecording:
             self._writer.finish()
             self._stream.close()
         except OSError as exc:
-            raise _cannot_write(self.path, exc) from None
+            raise cannot_write(self.path, exc) from None
         self._finished = True
 
     def _add(self, topic: str, t_ns: int, message: dict[str, Any]) -> None:
@@ -677,7 +624,7 @@ class McapRecording:
                 self._channels[topic], log_time=t_ns, data=data, publish_time=t_ns, sequence=seq
             )
         except OSError as exc:
-            raise _cannot_write(self.path, exc) from None
+            raise cannot_write(self.path, exc) from None
 
     def write_episode(self, trace: EpisodeTrace) -> None:
         """Append one episode (episodes must come in index order, without gaps)."""

@@ -4,7 +4,8 @@ the trajectories of evaluation episodes coloured by outcome."""
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import textwrap
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -19,6 +20,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Polygon
 
 from navrl.errors import NavrlError
+from navrl.outputs import PathLike, atomic_output, cannot_write, check_output
 from navrl.sim.task import OUTCOMES
 from navrl.sim.worlds import Box, Cylinder, World, layout_shapes
 
@@ -37,6 +39,12 @@ TARGET_COLOR = "#6a3d9a"
 """Goal marks in trajectory pictures (green means success there)."""
 MAX_PANELS = 64
 """Most episodes drawn as separate panels (worlds whose layout changes every episode)."""
+PANEL_TITLE_IN = 0.3
+"""Height of a panel's own title line (in)."""
+BAND_PAD_IN = 0.1
+"""Space beside a trajectory figure's title and its panels' legend (in)."""
+MAX_FIGURE_WIDTH_IN = 10.0
+"""A panels figure is widened for its title and legend up to this width; beyond, the title wraps (in)."""
 
 
 @dataclass(frozen=True)
@@ -140,21 +148,25 @@ def render_rgb(snap: Snapshot) -> np.ndarray:
         plt.close(fig)
 
 
-def _save_png(fig, path: str | Path) -> Path:
-    """Write a figure to a PNG file and close it; a path that cannot be written is a NavrlError."""
-    out = Path(path)
+def _save_png(fig, path: PathLike, *, protect: Iterable[PathLike] = ()) -> Path:
+    """Write a figure to a PNG file (:func:`navrl.outputs.atomic_output`: complete or not at
+    all) and close it; a path that cannot be written is a NavrlError."""
     try:
-        fig.savefig(out, format="png")
-    except OSError as exc:
-        raise NavrlError(f"cannot write '{out}': {exc.strerror or exc}") from None
+        with atomic_output(path, protect=protect) as tmp:
+            try:
+                fig.savefig(tmp, format="png")
+            except OSError as exc:
+                raise cannot_write(path, exc) from None
     finally:
         plt.close(fig)
-    return out
+    return Path(path)
 
 
-def save_png(snap: Snapshot, path: str | Path, *, title: str | None = None) -> Path:
+def save_png(
+    snap: Snapshot, path: PathLike, *, title: str | None = None, protect: Iterable[PathLike] = ()
+) -> Path:
     """Write the snapshot to a PNG file; a path that cannot be written is a NavrlError."""
-    return _save_png(figure(snap, title=title), path)
+    return _save_png(figure(snap, title=title), path, protect=protect)
 
 
 # ---------------------------------------------------------------------------------------
@@ -234,12 +246,18 @@ def trajectories_figure(
         ax.set_title(title, fontsize=10)
         ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
         fig.tight_layout()
+        _keep_title_inside(fig, ax)
         return fig
     cols = math.ceil(math.sqrt(len(traces)))
     rows = math.ceil(len(traces) / cols)
     side = 2.4
     fig, axes = plt.subplots(
-        rows, cols, figsize=(cols * side, rows * side * h / w + 1.2), dpi=dpi, squeeze=False
+        rows,
+        cols,
+        figsize=(cols * side, rows * (side * h / w + PANEL_TITLE_IN)),
+        dpi=dpi,
+        squeeze=False,
+        layout="constrained",  # places the title above, the legend below and the panels between
     )
     for ax in axes.ravel():
         ax.set_axis_off()
@@ -247,17 +265,66 @@ def trajectories_figure(
         draw_map(ax, world, [*world.walls, *trace.boxes], trace.cylinders)
         draw_trajectory(ax, trace, goal_radius_m=goal_radius_m, marker_size=5.0)
         ax.set_title(f"#{trace.index}: {trace.outcome}", fontsize=8, color=_outcome_color(trace.outcome))
-    fig.suptitle(title, fontsize=10)
-    fig.legend(handles=handles, loc="lower center", ncol=len(handles), frameon=False, fontsize=8)
-    fig.tight_layout(rect=(0, 0.06, 1, 0.97))
+    _make_room(
+        fig,
+        fig.suptitle(title, fontsize=10),
+        fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), frameon=False, fontsize=8),
+    )
     return fig
 
 
+def _wrap(text, width_in: float, renderer) -> None:
+    """Wrap a matplotlib Text at spaces into lines no wider than ``width_in`` (or 20 characters)."""
+    line = text.get_text()
+    chars = len(line)
+    while chars > 20 and text.get_window_extent(renderer).width / text.figure.dpi > width_in:
+        chars = max(20, int(chars * 0.9))
+        text.set_text(textwrap.fill(line, chars))
+
+
+def _make_room(fig, title, legend) -> None:
+    """Size a panels figure for its title and one-row legend, which a few panels or a wide
+    world's flat ones would otherwise cut off: wide enough for both (the panels grow with it,
+    keeping their shape) up to :data:`MAX_FIGURE_WIDTH_IN`, beyond which the title wraps, and
+    taller by their heights."""
+    renderer = fig.canvas.get_renderer()
+    width_in, height_in = fig.get_size_inches()
+    needed_in = max(t.get_window_extent(renderer).width for t in (title, legend)) / fig.dpi + 4 * BAND_PAD_IN
+    wider_in = min(max(width_in, needed_in), max(width_in, MAX_FIGURE_WIDTH_IN))
+    _wrap(title, wider_in - 4 * BAND_PAD_IN, renderer)
+    bands_in = sum(t.get_window_extent(renderer).height for t in (title, legend)) / fig.dpi + 4 * BAND_PAD_IN
+    fig.set_size_inches(wider_in, height_in * wider_in / width_in + bands_in)
+
+
+def _keep_title_inside(fig, ax) -> None:
+    """Wrap the axes' title where it would reach past the figure's edges (a tall world's map
+    is narrow, and the title is centred over it)."""
+    renderer = fig.canvas.get_renderer()
+    box = ax.title.get_window_extent(renderer)
+    centre_in = (box.x0 + box.x1) / 2 / fig.dpi
+    room_in = 2 * (min(centre_in, fig.get_size_inches()[0] - centre_in) - BAND_PAD_IN)
+    if box.width / fig.dpi > room_in:
+        _wrap(ax.title, room_in, renderer)
+        fig.tight_layout()
+
+
 def save_trajectories_png(
-    world: World, traces: Sequence[EpisodeTrace], path: str | Path, *, goal_radius_m: float, title: str
+    world: World,
+    traces: Sequence[EpisodeTrace],
+    path: PathLike,
+    *,
+    goal_radius_m: float,
+    title: str,
+    protect: Iterable[PathLike] = (),
 ) -> Path:
     """Write :func:`trajectories_figure` to a PNG file; a path that cannot be written is a NavrlError."""
-    return _save_png(trajectories_figure(world, traces, goal_radius_m=goal_radius_m, title=title), path)
+    fig = trajectories_figure(world, traces, goal_radius_m=goal_radius_m, title=title)
+    return _save_png(fig, path, protect=protect)
+
+
+def counted(n: int, noun: str = "episode") -> str:
+    """'1 episode', '2 episodes', '1,000 test episodes'."""
+    return f"{n:,} {noun}{'' if n == 1 else 's'}"
 
 
 def picture_summary(output: Path, traces: Sequence[EpisodeTrace], **more: Any) -> dict[str, Any]:
@@ -271,20 +338,28 @@ def picture_summary(output: Path, traces: Sequence[EpisodeTrace], **more: Any) -
     }
 
 
-def render_recording(recording: str | Path, output: str | Path, *, episodes: int = 9) -> dict[str, Any]:
+def render_recording(
+    recording: PathLike, output: PathLike, *, episodes: int = 9, protect: Iterable[PathLike] = ()
+) -> dict[str, Any]:
     """Draw the first ``episodes`` episodes of a recording (navrl eval --record) to a PNG.
 
-    The output's directory is checked first; the PNG appears only when complete.
+    The output is checked first (it must not be the recording, nor one of ``protect``); the
+    PNG appears only when complete.
     """
-    from navrl.sim.record import output_file, read_recording
+    from navrl.sim.record import read_recording
 
-    with output_file(output) as tmp:
-        rec = read_recording(recording)
-        traces = rec.traces[:episodes]
-        meta = rec.metadata
-        run = f"run {meta['run_id']} ({meta.get('run_name', '?')})" if "run_id" in meta else str(recording)
-        step = f", checkpoint at {int(meta['checkpoint_step']):,} steps" if "checkpoint_step" in meta else ""
-        shown = f"{len(traces)} of {len(rec.traces)}" if len(traces) < len(rec.traces) else f"{len(traces)}"
-        title = f"{run}{step}: {shown} episodes in {rec.world.name}"
-        save_trajectories_png(rec.world, traces, tmp, goal_radius_m=rec.goal_radius_m, title=title)
+    protect = [recording, *protect]
+    check_output(output, protect=protect)
+    rec = read_recording(recording)
+    traces = rec.traces[:episodes]
+    meta = rec.metadata
+    run = f"run {meta['run_id']} ({meta.get('run_name', '?')})" if "run_id" in meta else str(recording)
+    step = f", checkpoint at {int(meta['checkpoint_step']):,} steps" if "checkpoint_step" in meta else ""
+    shown = counted(len(traces))
+    if len(traces) < len(rec.traces):
+        shown = f"{len(traces):,} of {counted(len(rec.traces))}"
+    title = f"{run}{step}: {shown} in {rec.world.name}"
+    save_trajectories_png(
+        rec.world, traces, output, goal_radius_m=rec.goal_radius_m, title=title, protect=protect
+    )
     return picture_summary(Path(output), traces, world=rec.world.name, recorded_episodes=len(rec.traces))
