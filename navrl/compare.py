@@ -229,7 +229,8 @@ def to_markdown(comparison: Comparison) -> str:
         lines += ["", f"| A | B | {pair_heading(c)} [95% CI] | Mann–Whitney p |", "|---|---|---|---:|"]
         for p in c.pairs:
             lines.append(f"| {gid[p.a]} | {gid[p.b]} | {format_pair(p)} | {format_p_value(p)} |")
-    lines += ["", f"{scores_line(c)}; {len(c.runs)} runs, {direction(c)}."]
+    runs = f"{len(c.runs)} run{'s' if len(c.runs) != 1 else ''}"
+    lines += ["", f"{scores_line(c)}; {runs}, {direction(c)}."]
     return "\n".join(lines)
 
 
