@@ -329,11 +329,14 @@ def _create(store, *, algo, world, steps, seed, name, config_file, overrides, en
     cfg = build_run_config(
         file=None if config_file is None else str(config_file), options=options, overrides=overrides or []
     )
+    from navrl.config import apply_overrides
     from navrl.sim.task import check_task_fits
-    from navrl.sim.worlds import get_world
+    from navrl.sim.worlds import WORLDS, get_world
 
     # A world that is unknown, or too small for the task, fails before the run is stored.
     check_task_fits(cfg.sim, get_world(cfg.sim.world))
+    if cfg.sim.world not in WORLDS:  # a world file: kept by absolute path, for commands run elsewhere
+        cfg = apply_overrides(cfg, {"sim.world": str(Path(cfg.sim.world).resolve())})
     return store.create_run(
         algo=cfg.algo,
         world=cfg.sim.world,

@@ -362,3 +362,20 @@ def test_kill_9_leaves_a_running_run_that_resume_continues(tmp_path: Path, fast:
         # the metrics the dead process logged after its last checkpoint were replaced, not duplicated
         steps = st.metric_history(1, "train/episode_return").steps
         assert list(steps) == sorted(set(steps))
+
+
+def test_a_run_from_a_world_file_works_from_another_folder(tmp_path: Path, fast: Path, monkeypatch) -> None:
+    (tmp_path / "lab").mkdir()
+    (tmp_path / "lab" / "lab.toml").write_text(
+        'name = "lab"\nsize_m = [5.0, 4.0]\nboxes = [{ center_m = [1.0, 0.5], size_m = [0.6, 0.6] }]\n'
+    )
+    db = store_at(tmp_path)
+    monkeypatch.chdir(tmp_path / "lab")
+    code, out = cli("train", "--world", "lab.toml", "--steps", "600", "--config", str(fast), "--store", db)
+    assert code == 0, out
+    monkeypatch.chdir(tmp_path)
+    code, out = cli("eval", "1", "--episodes", "2", "--store", db, "--json")
+    assert code == 0, out
+    assert json.loads(out)["world"] == "lab"
+    with Store.open(db) as st:
+        assert st.get_run(1).world == str(tmp_path / "lab" / "lab.toml")
