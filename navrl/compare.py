@@ -32,7 +32,6 @@ import numpy as np
 from navrl.config import flatten, parse_value
 from navrl.errors import NavrlError
 from navrl.evaluate import EVAL_SEED_OFFSET, VALIDATION_SEED_OFFSET, validation_seed
-from navrl.outputs import atomic_output, cannot_write
 from navrl.stats import Improvement, bootstrap_ci, iqm, mean_se, probability_of_improvement
 from navrl.store import Evaluation, MetricSeries, Run, Store
 
@@ -310,6 +309,13 @@ def _equal(stored: Any, wanted: Any) -> bool:
     return stored == wanted or str(stored) == str(wanted)
 
 
+def _unknown_key(option: str, key: str, known: Sequence[str]) -> NavrlError:
+    """``--where: unknown key 'x' (did you mean 'y'?)``, for an option naming a setting."""
+    close = difflib.get_close_matches(key, list(known), n=1)
+    hint = f" (did you mean '{close[0]}'?)" if close else " (see navrl config keys)"
+    return NavrlError(f"{option}: unknown key '{key}'{hint}")
+
+
 def parse_filters(items: Iterable[str], known_keys: Iterable[str]) -> list[Filter]:
     """``key=value`` / ``key!=value`` strings; keys are settings or :data:`RUN_KEYS`."""
     known = sorted(set(known_keys) | set(RUN_KEYS))
@@ -321,9 +327,7 @@ def parse_filters(items: Iterable[str], known_keys: Iterable[str]) -> list[Filte
         if not sep or not key:
             raise NavrlError(f"--where '{item}' is not of the form key=value or key!=value")
         if key not in known:
-            close = difflib.get_close_matches(key, known, n=1)
-            hint = f" (did you mean '{close[0]}'?)" if close else " (see navrl config keys)"
-            raise NavrlError(f"--where: unknown key '{key}'{hint}")
+            raise _unknown_key("--where", key, known)
         filters.append(Filter(key, parse_value(text.strip()), negate))
     return filters
 
@@ -426,9 +430,7 @@ def _group_keys(runs: Sequence[Run], group_by: Sequence[str]) -> list[str]:
     known = sorted({k for r in runs for k in flatten(r.config)} | {"status", "world", "seed"})
     for key in group_by:
         if key not in known:
-            close = difflib.get_close_matches(key, known, n=1)
-            hint = f" (did you mean '{close[0]}'?)" if close else " (see navrl config keys)"
-            raise NavrlError(f"--group-by: unknown key '{key}'{hint}")
+            raise _unknown_key("--group-by", key, known)
     return list(dict.fromkeys(group_by))
 
 
@@ -601,6 +603,8 @@ def plot(comparison: Comparison, path: str | Path, *, protect: Iterable[str | Pa
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from navrl.sim.render import save_figure
+
     path = Path(path)
     metric = comparison.metric.replace("_", " ")
     fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.8), width_ratios=(3, 2))
@@ -636,18 +640,4 @@ def plot(comparison: Comparison, path: str | Path, *, protect: Iterable[str | Pa
         for ax in (left, right):
             ax.set_ylim(-0.02, 1.02)
     fig.tight_layout()
-    return _save_atomically(fig, path, protect)
-
-
-def _save_atomically(fig: Any, path: Path, protect: Iterable[str | Path]) -> Path:
-    """Write the figure beside ``path`` and rename it in place: no half-written PNG."""
-    import matplotlib.pyplot as plt
-
-    try:
-        with atomic_output(path, protect=protect) as temp:
-            fig.savefig(temp, format="png", dpi=110)
-    except OSError as exc:
-        raise cannot_write(path, exc) from None
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(fig, path, protect=protect, dpi=110)

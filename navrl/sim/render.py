@@ -148,13 +148,14 @@ def render_rgb(snap: Snapshot) -> np.ndarray:
         plt.close(fig)
 
 
-def _save_png(fig, path: PathLike, *, protect: Iterable[PathLike] = ()) -> Path:
+def save_figure(fig, path: PathLike, *, protect: Iterable[PathLike] = (), dpi: float | None = None) -> Path:
     """Write a figure to a PNG file (:func:`navrl.outputs.atomic_output`: complete or not at
-    all) and close it; a path that cannot be written is a NavrlError."""
+    all) and close it; a path that cannot be written is a NavrlError. ``dpi``: the figure's own
+    when None."""
     try:
         with atomic_output(path, protect=protect) as tmp:
             try:
-                fig.savefig(tmp, format="png")
+                fig.savefig(tmp, format="png", dpi=dpi if dpi is not None else "figure")
             except OSError as exc:
                 raise cannot_write(path, exc) from None
     finally:
@@ -166,7 +167,7 @@ def save_png(
     snap: Snapshot, path: PathLike, *, title: str | None = None, protect: Iterable[PathLike] = ()
 ) -> Path:
     """Write the snapshot to a PNG file; a path that cannot be written is a NavrlError."""
-    return _save_png(figure(snap, title=title), path, protect=protect)
+    return save_figure(figure(snap, title=title), path, protect=protect)
 
 
 # ---------------------------------------------------------------------------------------
@@ -319,7 +320,7 @@ def save_trajectories_png(
 ) -> Path:
     """Write :func:`trajectories_figure` to a PNG file; a path that cannot be written is a NavrlError."""
     fig = trajectories_figure(world, traces, goal_radius_m=goal_radius_m, title=title)
-    return _save_png(fig, path, protect=protect)
+    return save_figure(fig, path, protect=protect)
 
 
 def counted(n: int, noun: str = "episode") -> str:
