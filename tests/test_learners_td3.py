@@ -123,10 +123,12 @@ def test_targets_move_by_polyak_averaging_on_actor_steps():
     learner = make(learning_starts=0, batch_size=8, policy_delay=1, tau=0.1)
     rng = np.random.default_rng(0)
     feed(learner, rng)
-    before = [p.clone() for p in learner._target]
+    targets = [*learner.actor_target.parameters(), *learner.critics_target.parameters()]
+    before = [p.clone() for p in targets]
     learner.update()
-    for t0, t1, online in zip(before, learner._target, learner._online, strict=True):
-        torch.testing.assert_close(t1, 0.9 * t0 + 0.1 * online)
+    online = [*learner.actor.parameters(), *learner.critics.parameters()]
+    for t0, t1, p in zip(before, targets, online, strict=True):
+        torch.testing.assert_close(t1, 0.9 * t0 + 0.1 * p)
 
 
 def test_actions_respect_the_bounds_and_warm_up_is_uniform():

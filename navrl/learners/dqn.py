@@ -22,7 +22,8 @@ from torch import nn
 
 from navrl.config import DQNConfig, to_dict
 from navrl.errors import require
-from navrl.learners.networks import clip_grad_norm_, flush_denormal, q_network
+from navrl.learners.networks import flush_denormal, q_network
+from navrl.learners.optim import Adam, FlatParameters
 from navrl.learners.replay import (
     Batch,
     LatestBuffer,
@@ -121,10 +122,11 @@ class DQN:
             self.target_net = self.q_net
         else:
             self.target_net = copy.deepcopy(self.q_net).requires_grad_(False)
-        self._params = list(self.q_net.parameters())
-        self._target_params = list(self.target_net.parameters())
-        fused = self.device.type in ("cpu", "cuda")  # one kernel for all parameters
-        self.optimizer = torch.optim.Adam(self._params, lr=config.lr, fused=fused)
+        self._params = FlatParameters([self.q_net])
+        self._target_params = (
+            self._params if self.target_net is self.q_net else FlatParameters([self.target_net])
+        )
+        self.optimizer = Adam(self._params, lr=config.lr)
 
         replay = config.replay
         self.adder = NStepAdder(n=replay.n_step, gamma=config.gamma)
@@ -251,11 +253,10 @@ class DQN:
         else:  # prioritized replay: importance-weighted
             loss = (batch.weight_B * loss_fn(q_B, target_B, reduction="none")).mean()
 
-        for p in self._params:  # zero_grad(set_to_none=True), without the optimizer's overhead
-            p.grad = None
+        self._params.zero_grad()
         loss.backward()
         if cfg.max_grad_norm is not None:
-            clip_grad_norm_(self._params, cfg.max_grad_norm)
+            self._params.clip_grad_norm_(cfg.max_grad_norm)
         self.optimizer.step()
         self.updates += 1
 
@@ -264,9 +265,9 @@ class DQN:
             if isinstance(self.buffer, PrioritizedReplayBuffer):
                 self.buffer.update_priorities(batch.index_B.cpu().numpy(), td_B.abs().cpu().numpy())
             if cfg.target_update == "hard" and self.updates % cfg.target_update_interval == 0:
-                torch._foreach_copy_(self._target_params, self._params)
+                self._target_params.copy_(self._params)
             elif cfg.target_update == "soft":
-                torch._foreach_lerp_(self._target_params, self._params, cfg.tau)
+                self._target_params.lerp_(self._params, cfg.tau)
             return torch.stack((loss.detach(), q_B.detach().mean(), q_BA.detach().max(), td_B.abs().mean()))
 
     # --- state -------------------------------------------------------------------------

@@ -23,7 +23,8 @@ from torch import nn
 
 from navrl.config import TD3Config, to_dict
 from navrl.errors import require
-from navrl.learners.networks import CriticEnsemble, actor_network, clip_grad_norm_, flush_denormal
+from navrl.learners.networks import CriticEnsemble, actor_network, flush_denormal
+from navrl.learners.optim import Adam, FlatParameters
 from navrl.learners.replay import Batch, NStepAdder, PrioritizedReplayBuffer, ReplayBuffer, Transitions
 from navrl.learners.state import check_state, cloned, numpy_generator_state, set_numpy_generator_state
 
@@ -112,13 +113,12 @@ class TD3:
         self.critics.to(self.device)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critics_target = copy.deepcopy(self.critics).requires_grad_(False)
-        self._actor_params = list(self.actor.parameters())
-        self._critic_params = list(self.critics.parameters())
-        fused = self.device.type in ("cpu", "cuda")  # one kernel for all parameters
-        self.actor_optimizer = torch.optim.Adam(self._actor_params, lr=config.actor_lr, fused=fused)
-        self.critic_optimizer = torch.optim.Adam(self._critic_params, lr=config.critic_lr, fused=fused)
-        self._online = [*self._actor_params, *self._critic_params]
-        self._target = [*self.actor_target.parameters(), *self.critics_target.parameters()]
+        self._actor_params = FlatParameters([self.actor])
+        self._critic_params = FlatParameters([self.critics])
+        self.actor_optimizer = Adam(self._actor_params, lr=config.actor_lr)
+        self.critic_optimizer = Adam(self._critic_params, lr=config.critic_lr)
+        self._actor_target_params = FlatParameters([self.actor_target])
+        self._critic_target_params = FlatParameters([self.critics_target])
 
         replay = config.replay
         self.adder = NStepAdder(n=replay.n_step, gamma=config.gamma)
@@ -264,26 +264,24 @@ class TD3:
             critic_loss = (q_CB - target_B).square().mean(dim=1).sum()
         else:  # prioritized replay: importance-weighted
             critic_loss = (batch.weight_B * (q_CB - target_B).square()).mean(dim=1).sum()
-        for p in self._critic_params:  # zero_grad(set_to_none=True), without the optimizer's overhead
-            p.grad = None
+        self._critic_params.zero_grad()
         critic_loss.backward()
         if cfg.max_grad_norm is not None:
-            clip_grad_norm_(self._critic_params, cfg.max_grad_norm)
+            self._critic_params.clip_grad_norm_(cfg.max_grad_norm)
         self.critic_optimizer.step()
         self.updates += 1
 
         actor_loss = None
         if self.updates % cfg.policy_delay == 0:
             actor_loss_t = -self.critics(batch.obs_BO, self.actor(batch.obs_BO), members=1).mean()
-            for p in self._actor_params:
-                p.grad = None
-            actor_loss_t.backward(inputs=self._actor_params)  # no gradients into the critics
+            self._actor_params.zero_grad()
+            actor_loss_t.backward(inputs=self._actor_params.params)  # no gradients into the critics
             if cfg.max_grad_norm is not None:
-                clip_grad_norm_(self._actor_params, cfg.max_grad_norm)
+                self._actor_params.clip_grad_norm_(cfg.max_grad_norm)
             self.actor_optimizer.step()
             self.actor_updates += 1
-            with torch.no_grad():
-                torch._foreach_lerp_(self._target, self._online, cfg.tau)
+            self._actor_target_params.lerp_(self._actor_params, cfg.tau)
+            self._critic_target_params.lerp_(self._critic_params, cfg.tau)
             actor_loss = actor_loss_t.item()
 
         with torch.no_grad():
