@@ -188,11 +188,54 @@ def evaluate_policy(
     with the extras of a policy that returns a :class:`PolicyOutput`; it changes nothing
     the episodes do.
     """
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    n = min(parallel, episodes)
-    sim = NavSim(sim_config, n)
+    evaluator = Evaluator(sim_config, parallel=parallel)
     try:
+        return evaluator.run(
+            policy, episodes=episodes, seed=seed, deterministic=deterministic, observer=observer
+        )
+    finally:
+        evaluator.close()
+
+
+class Evaluator:
+    """Runs evaluations of one sim config, keeping its NavSim from one evaluation to the next.
+
+    Building the tiles of a NavSim costs about 0.1 s, as much as a short evaluation; the
+    training loop evaluates every few thousand steps. Nothing carries over between
+    evaluations: every episode starts from a robot reset with its own seed, so a result is
+    the same as on a fresh NavSim (tested).
+    """
+
+    def __init__(self, sim_config: SimConfig, *, parallel: int = EVAL_PARALLEL_ROBOTS) -> None:
+        self.sim_config = sim_config
+        self.parallel = parallel
+        self._sim: NavSim | None = None
+
+    def _sim_for(self, n: int) -> NavSim:
+        if self._sim is None or self._sim.n != n:
+            self.close()
+            self._sim = NavSim(self.sim_config, n)
+        return self._sim
+
+    def close(self) -> None:
+        if self._sim is not None:
+            self._sim.close()
+            self._sim = None
+
+    def run(
+        self,
+        policy: Policy,
+        *,
+        episodes: int,
+        seed: int,
+        deterministic: bool = True,
+        observer: EpisodeObserver | None = None,
+    ) -> EvalResult:
+        """What :func:`evaluate_policy` returns, on this evaluator's NavSim."""
+        if episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {episodes}")
+        n = min(self.parallel, episodes)
+        sim = self._sim_for(n)
         running: list[int | None] = [None] * n  # episode index each robot is running
         returns = np.zeros(n)
         straight = np.zeros(n)
@@ -222,14 +265,15 @@ def evaluate_policy(
             extras: dict[str, np.ndarray] = {}
             if isinstance(actions, PolicyOutput):
                 actions, extras = actions
-            _, reward, terminated, truncated, info = sim.step(actions)
+            obs, reward, terminated, truncated, info = sim.step(actions)
             returns += reward
             if observer is not None:
                 for i, k in enumerate(running):
                     if k is not None:
                         row = {name: value[i] for name, value in extras.items()}
                         observer.stepped(k, sim, i, actions[i], row, float(reward[i]))
-            for i in np.flatnonzero(terminated | truncated):
+            ended = np.flatnonzero(terminated | truncated)
+            for i in ended:
                 k = running[i]
                 if k is not None:
                     results[k] = EpisodeResult(
@@ -244,15 +288,14 @@ def evaluate_policy(
                         r = results[k]
                         observer.episode_ended(k, r.outcome, r.episode_return, r.path_length_m)
                 start(i)
-            obs = sim.observations()
-    finally:
-        sim.close()
-    return EvalResult(
-        world=sim.world.name,
-        eval_seed=seed,
-        deterministic=deterministic,
-        episodes=[results[k] for k in range(episodes)],
-    )
+            if ended.size:  # the robots that started a new episode see anew
+                obs = sim.observations()
+        return EvalResult(
+            world=sim.world.name,
+            eval_seed=seed,
+            deterministic=deterministic,
+            episodes=[results[k] for k in range(episodes)],
+        )
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ import torch
 from navrl.checkpoints import Learner, decode, encode, make_learner, policy_weights, to_arrays, to_tensors
 from navrl.config import RunConfig, from_dict
 from navrl.errors import NavrlError
-from navrl.evaluate import EvalResult, evaluate_policy, train_seed, validation_seed
+from navrl.evaluate import EvalResult, Evaluator, train_seed, validation_seed
 from navrl.learners.state import global_rng_state, set_global_rng_state
 from navrl.sim.env import VecNavEnv
 from navrl.store import Checkpoint, Run, Store
@@ -215,6 +215,7 @@ class Trainer:
         torch.set_num_threads(self.cfg.train.torch_threads)
         self.env = VecNavEnv(self.cfg.train.envs, self.cfg.sim)
         self.learner = make_learner(self.cfg, self.env.single_observation_space, self.env.single_action_space)
+        self.evaluator = Evaluator(self.cfg.sim)
         self.loop = LoopState()
         self.obs = np.zeros(0)
         self._logger = store.metric_logger(run.id, flush_every=5000)
@@ -288,11 +289,8 @@ class Trainer:
 
     def _evaluate(self) -> EvalResult:
         cfg = self.cfg.train
-        result = evaluate_policy(
-            greedy_policy(self.learner),
-            self.cfg.sim,
-            episodes=cfg.eval_episodes,
-            seed=validation_seed(cfg.seed),
+        result = self.evaluator.run(
+            greedy_policy(self.learner), episodes=cfg.eval_episodes, seed=validation_seed(cfg.seed)
         )
         loop = self.loop
         loop.last_eval_step = loop.step
@@ -383,6 +381,7 @@ class Trainer:
 
     def close(self) -> None:
         self.env.close()
+        self.evaluator.close()
 
 
 def owner_alive(run: Run) -> bool:

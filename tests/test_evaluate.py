@@ -10,6 +10,7 @@ from navrl.evaluate import (
     EVAL_SEED_OFFSET,
     MAX_RUN_SEED,
     TRAIN_SEEDS_PER_RUN,
+    Evaluator,
     eval_seed,
     evaluate_policy,
     train_seed,
@@ -80,3 +81,24 @@ def test_evaluation_is_reproducible_and_counts_every_outcome() -> None:
     assert a.rates["collision"] > 0 and a.rates["success"] > 0  # boxes get in the way of a blind policy
     assert a.spl <= a.rates["success"]
     assert all(e.steps <= 60 for e in a.episodes)
+
+
+def test_an_evaluator_reused_between_evaluations_gives_what_a_fresh_one_gives() -> None:
+    from navrl.sim import NavEnv
+
+    layout = NavEnv(world="boxes").obs_layout
+    cfg = apply_overrides(_sim("boxes"), {"task.max_steps": 60})
+    fresh = [
+        evaluate_policy(heading_policy(layout), cfg, episodes=n, seed=eval_seed(s))
+        for n, s in ((30, 1), (7, 2))
+    ]
+    evaluator = Evaluator(cfg)
+    try:
+        reused = [
+            evaluator.run(heading_policy(layout), episodes=n, seed=eval_seed(s)) for n, s in ((30, 1), (7, 2))
+        ]
+        again = evaluator.run(heading_policy(layout), episodes=30, seed=eval_seed(1))
+    finally:
+        evaluator.close()
+    assert [r.episodes for r in reused] == [r.episodes for r in fresh]
+    assert again.episodes == fresh[0].episodes
