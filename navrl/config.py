@@ -332,6 +332,15 @@ class TaskConfig:
 
 
 @dataclass(frozen=True)
+class ObservationConfig:
+    """What the policy sees besides the lidar scan and the goal's distance and bearing."""
+
+    last_command: bool = True
+    """Append the last command (v / v_max, ω / ω_max). The simulated robot is kinematic, so it
+    does not change what happens next."""
+
+
+@dataclass(frozen=True)
 class ProgressReward:
     """navrl's default reward: progress toward the goal, terminal terms, a near-obstacle penalty."""
 
@@ -403,6 +412,8 @@ class SimConfig:
     """The lidar."""
     task: TaskConfig = field(default_factory=TaskConfig)
     """Start, goal and episode limits."""
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
+    """The observation vector."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """The reward."""
     ray_threads: int = 1

@@ -182,6 +182,25 @@ def test_vec_env_autoresets_each_robot_on_its_own() -> None:
     venv.close()
 
 
+def test_the_last_command_is_an_observation_option() -> None:
+    with_command = NavEnv(world="boxes", overrides={"observation.last_command": True})
+    without = NavEnv(world="boxes", overrides={"observation.last_command": False})
+    lay = without.obs_layout
+    assert lay.size == lay.n_beams + 3 == without.observation_space.shape[0]
+    assert lay.last_v is None and "last_v" not in lay.to_dict()["fields"]
+    assert with_command.obs_layout.size == lay.size + 2
+    a, _ = with_command.reset(seed=4)
+    b, _ = without.reset(seed=4)
+    for action in (None, 2, 6, 0, 3):
+        if action is not None:
+            a, b = with_command.step(action)[0], without.step(action)[0]
+        np.testing.assert_array_equal(a[: lay.size], b)  # the same scan and goal, nothing after them
+        assert b in without.observation_space
+    assert a[with_command.obs_layout.last_omega] == 0.5  # the last action turned at half rate
+    with_command.close()
+    without.close()
+
+
 def test_vec_env_robots_in_different_tiles_do_not_see_each_other() -> None:
     venv = VecNavEnv(4, world="empty", overrides={"lidar.noise_std_m": 0.0})
     options = {"start": (0.0, 0.0, 0.0), "goal": (2.0, 0.0)}

@@ -89,6 +89,7 @@ class NavSim:
             goal_distance_scale_m=task.goal_distance_scale_m,
             v_max_mps=robot.v_max_mps,
             omega_max_radps=robot.omega_max_radps,
+            last_command=config.observation.last_command,
         )
         self.observation_space = self.obs_layout.space(robot, math.hypot(*self.world.size_m))
         # Sub-steps keep every move shorter than half the footprint radius: no tunnelling.
@@ -302,13 +303,14 @@ class NavSim:
         obs = np.empty((len(x), lay.size), dtype=np.float32)
         np.multiply(self.ranges_NB[sel], 1.0 / lay.max_range_m, out=obs[:, lay.lidar], casting="same_kind")
         bearing = np.arctan2(self.goal_y[sel] - y, self.goal_x[sel] - x) - yaw
-        # The five scalar features, in obs_layout order (goal_distance .. last_omega).
+        # The scalar features, in obs_layout order (goal_distance, goal_cos, goal_sin, [last command]).
         extra = obs[:, lay.goal_distance :].T
         extra[0] = self.dist[sel] * (1.0 / lay.goal_distance_scale_m)
         extra[1] = np.cos(bearing)
         extra[2] = np.sin(bearing)
-        extra[3] = self.last_v[sel] * (1.0 / lay.v_max_mps)
-        extra[4] = self.last_w[sel] * (1.0 / lay.omega_max_radps)
+        if lay.last_command:
+            extra[3] = self.last_v[sel] * (1.0 / lay.v_max_mps)
+            extra[4] = self.last_w[sel] * (1.0 / lay.omega_max_radps)
         return obs
 
     # -- saving and restoring ---------------------------------------------------------

@@ -133,7 +133,8 @@ class ObsLayout:
     ``obs[lidar]`` = range / max_range_m for each beam (angles in ``beam_angles_rad``);
     ``obs[goal_distance]`` = distance to goal / goal_distance_scale_m;
     ``obs[goal_cos]``, ``obs[goal_sin]`` = cos and sin of the goal bearing in the robot frame;
-    ``obs[last_v]`` = previous v / v_max; ``obs[last_omega]`` = previous ω / ω_max.
+    ``obs[last_v]`` = previous v / v_max; ``obs[last_omega]`` = previous ω / ω_max, only with
+    ``last_command`` (else ``last_v`` and ``last_omega`` are None and the vector ends at goal_sin).
     """
 
     n_beams: int
@@ -142,6 +143,7 @@ class ObsLayout:
     goal_distance_scale_m: float
     v_max_mps: float
     omega_max_radps: float
+    last_command: bool = True
 
     @property
     def lidar(self) -> slice:
@@ -160,35 +162,39 @@ class ObsLayout:
         return self.n_beams + 2
 
     @property
-    def last_v(self) -> int:
-        return self.n_beams + 3
+    def last_v(self) -> int | None:
+        return self.n_beams + 3 if self.last_command else None
 
     @property
-    def last_omega(self) -> int:
-        return self.n_beams + 4
+    def last_omega(self) -> int | None:
+        return self.n_beams + 4 if self.last_command else None
 
     @property
     def size(self) -> int:
-        return self.n_beams + 5
+        return self.n_beams + 3 + 2 * self.last_command
 
     def to_dict(self) -> dict:
         """The layout as plain data, for export sidecars and recordings."""
-        return {
+        fields = {
+            "lidar": [self.lidar.start, self.lidar.stop],
+            "goal_distance": self.goal_distance,
+            "goal_cos": self.goal_cos,
+            "goal_sin": self.goal_sin,
+        }
+        out = {
             "size": self.size,
-            "fields": {
-                "lidar": [self.lidar.start, self.lidar.stop],
-                "goal_distance": self.goal_distance,
-                "goal_cos": self.goal_cos,
-                "goal_sin": self.goal_sin,
-                "last_v": self.last_v,
-                "last_omega": self.last_omega,
-            },
+            "fields": fields,
             "lidar_beam_angles_rad": list(self.beam_angles_rad),
             "lidar_normalisation": f"range_m / {self.max_range_m}",
             "goal_distance_normalisation": f"distance_m / {self.goal_distance_scale_m}",
-            "last_v_normalisation": f"v_mps / {self.v_max_mps}",
-            "last_omega_normalisation": f"omega_radps / {self.omega_max_radps}",
         }
+        if self.last_command:
+            fields |= {"last_v": self.last_v, "last_omega": self.last_omega}
+            out |= {
+                "last_v_normalisation": f"v_mps / {self.v_max_mps}",
+                "last_omega_normalisation": f"omega_radps / {self.omega_max_radps}",
+            }
+        return out
 
     def space(self, robot: RobotConfig, max_goal_distance_m: float) -> gym.spaces.Box:
         """The observation Box; the goal distance is bounded by the arena's diagonal."""
@@ -196,6 +202,7 @@ class ObsLayout:
         high = np.ones(self.size, dtype=np.float32)
         high[self.goal_distance] = max_goal_distance_m / self.goal_distance_scale_m
         low[self.goal_cos : self.goal_sin + 1] = -1.0
-        low[self.last_v] = min(0.0, robot.v_min_mps / robot.v_max_mps)
-        low[self.last_omega] = -1.0
+        if self.last_command:
+            low[self.last_v] = min(0.0, robot.v_min_mps / robot.v_max_mps)
+            low[self.last_omega] = -1.0
         return gym.spaces.Box(low, high, dtype=np.float32)
