@@ -438,11 +438,20 @@ def _train_run(st, run, *, resume: bool, as_json: bool) -> None:
                 "status": result.status,
                 "step": result.step,
                 "wall_s": result.wall_s,
+                "stopped_early": result.stopped_early,
                 "evaluation": summary,
             }
         )
         return
     console.print(f"finished {result.step:,} steps in {result.wall_s:.0f} s")
+    if result.stopped_early:
+        tc = trainer.cfg.train
+        console.print(
+            f"stopped early: validation success {sum(trainer.loop.recent_success) / tc.stop_window:.0%} "
+            f"over the last {tc.stop_window} evaluations reached train.stop_at_success "
+            f"({tc.stop_at_success:.0%})",
+            highlight=False,
+        )
     if result.evaluation is not None:
         _print_evaluation(
             result.evaluation.to_dict(),

@@ -741,6 +741,11 @@ class TrainConfig:
     """Env steps per row of training metrics (episode returns, outcomes, losses, SPS)."""
     torch_threads: int = 1
     """Threads torch uses (1 is fastest on 2 cores: the other runs the lidar rays)."""
+    stop_at_success: float | None = None
+    """Stop early once the validation success rate, pooled over the last stop_window periodic
+    evaluations, reaches this (none: always train all steps)."""
+    stop_window: int = 2
+    """Periodic evaluations pooled by stop_at_success."""
 
     def __post_init__(self) -> None:
         for name in (
@@ -758,6 +763,12 @@ class TrainConfig:
             self.eval_episodes <= 1000, "eval_episodes", f"must be at most 1,000, got {self.eval_episodes}"
         )
         require(self.keep_checkpoints >= 1, "keep_checkpoints", f"must be >= 1, got {self.keep_checkpoints}")
+        require(
+            self.stop_at_success is None or 0 < self.stop_at_success <= 1,
+            "stop_at_success",
+            f"must be in (0, 1] or none, got {self.stop_at_success}",
+        )
+        require(self.stop_window >= 1, "stop_window", f"must be >= 1, got {self.stop_window}")
 
 
 def _nav_dqn() -> DQNConfig:

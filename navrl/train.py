@@ -100,6 +100,8 @@ class LoopState:
     """(success rate, mean return) of the best evaluation so far."""
     last_eval_step: int = -1
     last_success: float | None = None
+    recent_success: list[float] = field(default_factory=list)
+    """Validation success rates of the last stop_window periodic evaluations, oldest first."""
     window: Window = field(default_factory=Window)
     episode_return_N: np.ndarray = field(default_factory=lambda: np.zeros(0))
     episode_length_N: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
@@ -114,6 +116,7 @@ class LoopState:
             "best": list(self.best),
             "last_eval_step": self.last_eval_step,
             "last_success": self.last_success,
+            "recent_success": list(self.recent_success),
             "window": self.window.state(),
             "episode_return_N": self.episode_return_N.copy(),
             "episode_length_N": self.episode_length_N.copy(),
@@ -131,6 +134,7 @@ class LoopState:
             best=(float(s["best"][0]), float(s["best"][1])),
             last_eval_step=int(s["last_eval_step"]),
             last_success=s["last_success"],
+            recent_success=[float(v) for v in s.get("recent_success", [])],
             window=Window(
                 episodes=int(w["episodes"]),
                 returns=float(w["returns"]),
@@ -199,6 +203,8 @@ class TrainResult:
     step: int
     evaluation: EvalResult | None
     wall_s: float
+    stopped_early: bool = False
+    """The stopping rule (train.stop_at_success) ended the run before its planned steps."""
 
 
 # -- the loop ---------------------------------------------------------------------------
@@ -295,6 +301,7 @@ class Trainer:
         loop = self.loop
         loop.last_eval_step = loop.step
         loop.last_success = result.rates["success"]
+        loop.recent_success = [*loop.recent_success, loop.last_success][-cfg.stop_window :]
         self._logger.log(
             loop.step, {f"eval/{k}": float(v) for k, v in result.summary().items() if isinstance(v, float)}
         )
@@ -336,6 +343,7 @@ class Trainer:
         window_start = (started, loop.step)
         last_progress = 0.0
         result: EvalResult | None = None
+        stopped_early = False
         self.store.update_status(self.run.id, "running")
         try:
             while loop.step < total:
@@ -353,6 +361,9 @@ class Trainer:
                 if loop.step >= loop.next_eval:
                     result = self._evaluate()
                     loop.next_eval += cfg.eval_every
+                    if self.validated():
+                        stopped_early = True
+                        break
                 if loop.step >= loop.next_checkpoint:
                     self._checkpoint()
                     loop.next_checkpoint += cfg.checkpoint_every
@@ -365,13 +376,24 @@ class Trainer:
             if loop.last_eval_step != loop.step:
                 result = self._evaluate()
             self._checkpoint("final")
+            if stopped_early:  # the plan is met: the policy is validated
+                self.store.update_run(self.run.id, steps_planned=loop.step)
             self.store.update_status(self.run.id, "finished", steps_done=loop.step)
         except BaseException:
             self._logger.flush()
             raise
         if self.on_progress:
-            self.on_progress(self._progress(total, (started, first_step)))
-        return TrainResult(self.run.id, "finished", loop.step, result, time.perf_counter() - started)
+            self.on_progress(self._progress(loop.step, (started, first_step)))
+        wall_s = time.perf_counter() - started
+        return TrainResult(self.run.id, "finished", loop.step, result, wall_s, stopped_early=stopped_early)
+
+    def validated(self) -> bool:
+        """The stopping rule: the validation success pooled over the last ``train.stop_window``
+        periodic evaluations (all of the same size) reaches ``train.stop_at_success``."""
+        cfg, recent = self.cfg.train, self.loop.recent_success
+        if cfg.stop_at_success is None or len(recent) < cfg.stop_window:
+            return False
+        return sum(recent) / len(recent) >= cfg.stop_at_success - 1e-9
 
     def _progress(self, total: int, window_start: tuple[float, int]) -> Progress:
         wall, step0 = window_start

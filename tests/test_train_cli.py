@@ -171,6 +171,35 @@ def test_a_run_split_by_resume_equals_the_uninterrupted_run(tmp_path: Path, fast
         assert evaluations(st, a) == evaluations(st, b)
 
 
+def test_stop_at_success_ends_a_validated_run_and_resumes_exactly(tmp_path: Path, fast: Path) -> None:
+    db = store_at(tmp_path)
+    # A goal almost as large as the room: most validation episodes succeed whatever the policy does.
+    common = ["--world", "empty", "--seed", "2", "--config", str(fast), "--store", db]
+    common += ["--set", "sim.task.goal_radius_m=2.9", "--set", "train.eval_episodes=8"]
+    rule = ["--set", "train.stop_at_success=0.5", "--set", "train.stop_window=2"]
+    code, out = cli("train", "--steps", "8000", "--name", "stops", *common, *rule, "--json")
+    assert code == 0, out
+    result = json.loads(out)
+    assert result["stopped_early"] and result["step"] == 2000  # the first two evaluations pass
+    window = ["--set", "train.stop_at_success=0.5", "--set", "train.stop_window=4"]  # 3 evaluations
+    code, out = cli("train", "--steps", "3000", "--name", "never", *common, *window)
+    assert code == 0 and "stopped early" not in out
+    with Store.open(db) as st:
+        stopped = st.get_run("stops")
+        assert stopped.status == "finished" and stopped.steps_done == stopped.steps_planned == 2000
+        assert [e.success_rate >= 0.5 for e in st.list_evaluations(stopped.id)] == [True, True]
+        assert st.find_checkpoint(stopped.id, "last").kind == "final"
+        assert st.get_run("never").steps_done == 3000
+    code, out = cli("resume", "stops", "--store", db)
+    assert code == 1 and "pass --steps" in out
+    # The rule's window is part of the resumable state: a run split after one evaluation stops
+    # where the straight one did.
+    code, _ = cli("train", "--steps", "1000", "--name", "split", *common, *rule)
+    assert code == 0
+    code, out = cli("resume", "split", "--steps", "8000", "--store", db, "--json")
+    assert code == 0 and json.loads(out)["step"] == 2000 and json.loads(out)["stopped_early"]
+
+
 def test_eval_stores_an_evaluation_and_allows_transfer(tmp_path: Path, fast: Path) -> None:
     db = store_at(tmp_path)
     assert cli("train", "--steps", "1000", "--config", str(fast), "--store", db)[0] == 0
