@@ -18,15 +18,19 @@ import torch
 from navrl.config import RunConfig
 from navrl.errors import NavrlError
 from navrl.learners import DQN, TD3
+from navrl.learners.mirror import Mirror
 
 Learner = DQN | TD3
 
 
-def make_learner(cfg: RunConfig, observation_space: gym.Space, action_space: gym.Space) -> Learner:
-    """The run's learner for these spaces, seeded from the run seed."""
+def make_learner(
+    cfg: RunConfig, observation_space: gym.Space, action_space: gym.Space, *, mirror: Mirror | None = None
+) -> Learner:
+    """The run's learner for these spaces, seeded from the run seed; ``mirror``: the env's
+    symmetry, to learn from mirrored batches (training only)."""
     if cfg.algo == "dqn":
-        return DQN(cfg.dqn, observation_space, action_space, seed=cfg.train.seed)
-    return TD3(cfg.td3, observation_space, action_space, seed=cfg.train.seed)
+        return DQN(cfg.dqn, observation_space, action_space, seed=cfg.train.seed, mirror=mirror)
+    return TD3(cfg.td3, observation_space, action_space, seed=cfg.train.seed, mirror=mirror)
 
 
 def to_tensors(tree: Any) -> Any:

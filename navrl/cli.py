@@ -333,8 +333,13 @@ def _create(store, *, algo, world, steps, seed, name, config_file, overrides, en
     from navrl.sim.task import check_task_fits
     from navrl.sim.worlds import WORLDS, get_world
 
-    # A world that is unknown, or too small for the task, fails before the run is stored.
+    # A world that is unknown, or too small for the task, fails before the run is stored;
+    # so does a mirror the sensor or the action table cannot have.
     check_task_fits(cfg.sim, get_world(cfg.sim.world))
+    if cfg.train.mirror:
+        from navrl.sim.robot import mirror_symmetry
+
+        mirror_symmetry(cfg.sim)
     if cfg.sim.world not in WORLDS:  # a world file: kept by absolute path, for commands run elsewhere
         cfg = apply_overrides(cfg, {"sim.world": str(Path(cfg.sim.world).resolve())})
     return store.create_run(

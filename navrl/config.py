@@ -741,6 +741,9 @@ class TrainConfig:
     """Env steps per row of training metrics (episode returns, outcomes, losses, SPS)."""
     torch_threads: int = 1
     """Threads torch uses (1 is fastest on 2 cores: the other runs the lidar rays)."""
+    mirror: bool = False
+    """Also learn from the left-right mirror image of a random half of every batch (the
+    task is symmetric: the mirrored robot, turning the other way, earns the same reward)."""
     stop_at_success: float | None = None
     """Stop early once the validation success rate, pooled over the last stop_window periodic
     evaluations, reaches this (none: always train all steps)."""

@@ -26,8 +26,10 @@ from navrl.checkpoints import Learner, decode, encode, make_learner, policy_weig
 from navrl.config import RunConfig, from_dict
 from navrl.errors import NavrlError
 from navrl.evaluate import EvalResult, Evaluator, train_seed, validation_seed
+from navrl.learners.mirror import Mirror
 from navrl.learners.state import global_rng_state, set_global_rng_state
 from navrl.sim.env import VecNavEnv
+from navrl.sim.robot import mirror_symmetry
 from navrl.store import Checkpoint, Run, Store
 
 INTERRUPTED_EXIT_CODE = 130
@@ -220,7 +222,10 @@ class Trainer:
         self.on_progress = on_progress
         torch.set_num_threads(self.cfg.train.torch_threads)
         self.env = VecNavEnv(self.cfg.train.envs, self.cfg.sim)
-        self.learner = make_learner(self.cfg, self.env.single_observation_space, self.env.single_action_space)
+        mirror = Mirror(**mirror_symmetry(self.cfg.sim)) if self.cfg.train.mirror else None
+        self.learner = make_learner(
+            self.cfg, self.env.single_observation_space, self.env.single_action_space, mirror=mirror
+        )
         self.evaluator = Evaluator(self.cfg.sim)
         self.loop = LoopState()
         self.obs = np.zeros(0)

@@ -15,6 +15,7 @@ from gymnasium.utils.env_checker import check_env
 import navrl  # noqa: F401  (registers navrl/Nav-v0)
 from navrl.errors import ConfigError, NavrlError
 from navrl.sim import WORLDS, NavEnv, VecNavEnv
+from navrl.sim.env import make_config
 
 
 @pytest.mark.parametrize("action", ["discrete", "continuous"])
@@ -199,6 +200,45 @@ def test_the_last_command_is_an_observation_option() -> None:
     assert a[with_command.obs_layout.last_omega] == 0.5  # the last action turned at half rate
     with_command.close()
     without.close()
+
+
+@pytest.mark.parametrize("action", ["discrete", "continuous"])
+def test_the_mirror_symmetry_maps_a_scene_onto_its_mirror_image(action: str) -> None:
+    """Two robots in the pillars world (symmetric about y = 0), one the mirror image of the
+    other: the symmetry maps each one's observation onto the other's, and mirrored actions
+    keep them mirror images with equal rewards."""
+    from navrl.sim.env import NavSim
+    from navrl.sim.robot import mirror_symmetry
+
+    cfg = make_config(world="pillars", action=action, overrides={"lidar.noise_std_m": 0.0})
+    sym = mirror_symmetry(cfg)
+    index, sign = np.asarray(sym["obs_index"]), np.asarray(sym["obs_sign"])
+    sim = NavSim(cfg, 2)
+    sim.reset_robots([0], {"start": (-2.2, 0.4, 0.3), "goal": (2.1, 1.3)})
+    sim.reset_robots([1], {"start": (-2.2, -0.4, -0.3), "goal": (2.1, -1.3)})
+    obs = sim.observations()
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        np.testing.assert_allclose(obs[0][index] * sign, obs[1], atol=1e-5)
+        if action == "discrete":
+            a = int(rng.integers(len(sym["action_index"])))
+            actions = np.array([a, sym["action_index"][a]])
+        else:
+            a = rng.uniform(-1, 1, 2)
+            actions = np.stack([a, a * np.asarray(sym["action_sign"])])
+        obs, reward, terminated, _, _ = sim.step(actions)
+        assert reward[0] == pytest.approx(reward[1], abs=1e-6) and terminated[0] == terminated[1]
+        if terminated.any():
+            break
+    sim.close()
+
+
+def test_an_action_table_without_mirror_images_has_no_mirror_symmetry() -> None:
+    from navrl.sim.robot import mirror_symmetry
+
+    lopsided = make_config(overrides={"discrete_actions": [[1.0, 0.0], [1.0, 0.5], [0.0, 1.0], [0.0, -1.0]]})
+    with pytest.raises(ConfigError, match=r"discrete_actions\[1\].*no mirror"):
+        mirror_symmetry(lopsided)
 
 
 def test_vec_env_robots_in_different_tiles_do_not_see_each_other() -> None:

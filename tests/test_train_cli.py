@@ -156,6 +156,8 @@ def test_a_run_split_by_resume_equals_the_uninterrupted_run(tmp_path: Path, fast
         "dqn.replay.prioritized.enabled=true",
         "--set",
         "dqn.replay.n_step=3",
+        "--set",
+        "train.mirror=true",
     ]
     assert cli("train", "--steps", "3000", "--name", "straight", *common)[0] == 0
     assert cli("train", "--steps", "2000", "--name", "split", *common)[0] == 0
@@ -262,6 +264,16 @@ def test_runs_list_show_delete(tmp_path: Path, fast: Path) -> None:
         (["train", "--algo", "td3", "--set", "sim.action=discrete"], "td3 needs continuous"),
         (["create", "--seed", "100000"], "train.seed"),
         (["train", "--set", "sim.task.goal_radius_m=4.0"], "task.goal_radius_m"),
+        (
+            [
+                "create",
+                "--set",
+                "train.mirror=true",
+                "--set",
+                "sim.discrete_actions=[[1.0, 0.5], [0.0, 1.0]]",
+            ],
+            "no mirror image",
+        ),
     ],
 )
 def test_bad_input_is_one_line_and_changes_nothing(tmp_path: Path, args: list[str], message: str) -> None:

@@ -22,6 +22,7 @@ from torch import nn
 
 from navrl.config import DQNConfig, to_dict
 from navrl.errors import require
+from navrl.learners.mirror import BatchMirror, Mirror
 from navrl.learners.networks import flush_denormal, q_network
 from navrl.learners.optim import Adam, FlatParameters
 from navrl.learners.replay import (
@@ -94,6 +95,7 @@ class DQN:
         *,
         seed: int,
         device: str | torch.device = "cpu",
+        mirror: Mirror | None = None,
     ) -> None:
         require(
             isinstance(action_space, gym.spaces.Discrete),
@@ -112,7 +114,17 @@ class DQN:
         self.obs_size = math.prod(observation_space.shape)
         self.n_actions = int(action_space.n)
         self.rng = np.random.default_rng(seed)
-        """The learner's only generator: exploration and replay sampling."""
+        """The learner's only generator: exploration, replay sampling and mirroring."""
+        if mirror is not None:
+            require(
+                len(mirror.obs_index) == self.obs_size
+                and mirror.action_index is not None
+                and len(mirror.action_index) == self.n_actions,
+                "mirror",
+                f"does not fit {self.obs_size} observations and {self.n_actions} discrete actions",
+            )
+        self.mirror = None if mirror is None else BatchMirror(mirror, self.device)
+        """Mirrors half of every batch (the env's symmetry), or None."""
 
         with torch.random.fork_rng(devices=[]):  # seeded init without touching the global generator
             torch.manual_seed(seed)
@@ -227,6 +239,8 @@ class DQN:
                 batch = self.buffer.sample(cfg.batch_size, self.rng, beta=beta)
             else:
                 batch = self.buffer.sample(cfg.batch_size, self.rng)
+            if self.mirror is not None:
+                batch = self.mirror(batch, self.rng)
             diagnostics.append(self._learn(batch))
         loss, q_mean, q_max, td_abs = summarize(diagnostics)
         out = {

@@ -23,6 +23,7 @@ from torch import nn
 
 from navrl.config import TD3Config, to_dict
 from navrl.errors import require
+from navrl.learners.mirror import BatchMirror, Mirror
 from navrl.learners.networks import CriticEnsemble, actor_network, flush_denormal
 from navrl.learners.optim import Adam, FlatParameters
 from navrl.learners.replay import Batch, NStepAdder, PrioritizedReplayBuffer, ReplayBuffer, Transitions
@@ -75,6 +76,7 @@ class TD3:
         *,
         seed: int,
         device: str | torch.device = "cpu",
+        mirror: Mirror | None = None,
     ) -> None:
         require(
             isinstance(action_space, gym.spaces.Box),
@@ -99,7 +101,17 @@ class TD3:
         self.action_high = action_space.high.astype(np.float32)
         self._action_dtype = action_space.dtype
         self.rng = np.random.default_rng(seed)
-        """Exploration noise, random warm-up actions and replay sampling."""
+        """Exploration noise, random warm-up actions, replay sampling and mirroring."""
+        if mirror is not None:
+            require(
+                len(mirror.obs_index) == self.obs_size
+                and mirror.action_sign is not None
+                and len(mirror.action_sign) == self.action_size,
+                "mirror",
+                f"does not fit {self.obs_size} observations and {self.action_size} action dimensions",
+            )
+        self.mirror = None if mirror is None else BatchMirror(mirror, self.device)
+        """Mirrors half of every batch (the env's symmetry), or None."""
         self.torch_rng = torch.Generator(device=self.device).manual_seed(seed)
         """Target policy smoothing noise."""
 
@@ -223,6 +235,8 @@ class TD3:
                 batch = self.buffer.sample(cfg.batch_size, self.rng, beta=beta)
             else:
                 batch = self.buffer.sample(cfg.batch_size, self.rng)
+            if self.mirror is not None:
+                batch = self.mirror(batch, self.rng)
             diagnostics, actor_loss = self._learn(batch)
             critic_diagnostics.append(diagnostics)
             if actor_loss is not None:

@@ -82,15 +82,7 @@ class NavSim:
         self.actions = ActionMap(config)
         self.lidar = Lidar(config.lidar)
         robot, task = config.robot, config.task
-        self.obs_layout = ObsLayout(
-            n_beams=config.lidar.n_beams,
-            beam_angles_rad=tuple(float(a) for a in self.lidar.angles_B),
-            max_range_m=config.lidar.max_range_m,
-            goal_distance_scale_m=task.goal_distance_scale_m,
-            v_max_mps=robot.v_max_mps,
-            omega_max_radps=robot.omega_max_radps,
-            last_command=config.observation.last_command,
-        )
+        self.obs_layout = ObsLayout.of(config)
         self.observation_space = self.obs_layout.space(robot, math.hypot(*self.world.size_m))
         # Sub-steps keep every move shorter than half the footprint radius: no tunnelling.
         fastest = max(abs(robot.v_min_mps), robot.v_max_mps) * robot.control_period_s

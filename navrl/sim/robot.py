@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from navrl.config import LidarConfig, RobotConfig, SimConfig
+from navrl.errors import ConfigError
 
 
 def integrate_unicycle(
@@ -76,6 +77,23 @@ class ActionMap:
     def table(self) -> list[tuple[float, float]]:
         """The discrete table in physical units, [(v m/s, ω rad/s), ...]."""
         return [(float(v), float(w)) for v, w in zip(self.table_v, self.table_w, strict=True)]
+
+    def mirror(self) -> dict[str, tuple]:
+        """The mirror image of each action (ω negated): ``action_index`` (discrete: the index
+        of each entry's mirror in the table) or ``action_sign`` (continuous: (1, -1))."""
+        if self.mode == "continuous":
+            return {"action_sign": (1.0, -1.0)}
+        index = []
+        for k, (v, w) in enumerate(zip(self.table_v, self.table_w, strict=True)):
+            match = np.flatnonzero(np.isclose(self.table_v, v) & np.isclose(self.table_w, -w))
+            if match.size == 0:
+                raise ConfigError(
+                    f"sim.discrete_actions[{k}] ({v / self.v_max:g}, {w / self.w_max:g}) has no mirror "
+                    f"image ({v / self.v_max:g}, {-w / self.w_max:g}) in the table; add it, or set "
+                    "train.mirror=false"
+                )
+            index.append(int(match[0]))
+        return {"action_index": tuple(index)}
 
 
 def beam_angles(lidar: LidarConfig) -> np.ndarray:
@@ -145,6 +163,41 @@ class ObsLayout:
     omega_max_radps: float
     last_command: bool = True
 
+    @classmethod
+    def of(cls, config: SimConfig) -> ObsLayout:
+        """The layout of the observations of ``config``."""
+        return cls(
+            n_beams=config.lidar.n_beams,
+            beam_angles_rad=tuple(float(a) for a in beam_angles(config.lidar)),
+            max_range_m=config.lidar.max_range_m,
+            goal_distance_scale_m=config.task.goal_distance_scale_m,
+            v_max_mps=config.robot.v_max_mps,
+            omega_max_radps=config.robot.omega_max_radps,
+            last_command=config.observation.last_command,
+        )
+
+    def mirror(self) -> dict[str, tuple]:
+        """The observation of the mirror-image scene (left and right swapped):
+        ``mirrored[i] = obs_sign[i] * obs[obs_index[i]]``. The beam at angle θ reads what the
+        beam at -θ read, the goal bearing's sine and the turn rate change sign."""
+        angles = np.asarray(self.beam_angles_rad)
+        index = list(range(self.size))
+        for k, theta in enumerate(angles):
+            match = np.flatnonzero(
+                np.isclose(np.cos(angles), math.cos(theta)) & np.isclose(np.sin(angles), -math.sin(theta))
+            )
+            if match.size == 0:
+                raise ConfigError(
+                    f"the lidar has a beam at {theta:.4g} rad but none at {-theta:.4g} rad, so its scan "
+                    "has no mirror image; set train.mirror=false"
+                )
+            index[k] = int(match[0])
+        sign = [1.0] * self.size
+        sign[self.goal_sin] = -1.0
+        if self.last_omega is not None:
+            sign[self.last_omega] = -1.0
+        return {"obs_index": tuple(index), "obs_sign": tuple(sign)}
+
     @property
     def lidar(self) -> slice:
         return slice(0, self.n_beams)
@@ -206,3 +259,11 @@ class ObsLayout:
             low[self.last_v] = min(0.0, robot.v_min_mps / robot.v_max_mps)
             low[self.last_omega] = -1.0
         return gym.spaces.Box(low, high, dtype=np.float32)
+
+
+def mirror_symmetry(config: SimConfig) -> dict[str, tuple]:
+    """The task's left-right mirror symmetry as index maps and signs on observations and
+    actions (the fields of :class:`navrl.learners.mirror.Mirror`). Rewards, outcomes and
+    episode lengths are the same in the mirror image. Raises ConfigError when the lidar's
+    beams or the discrete action table are not symmetric."""
+    return {**ObsLayout.of(config).mirror(), **ActionMap(config).mirror()}
