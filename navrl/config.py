@@ -604,6 +604,9 @@ class DQNConfig:
     """Gradient steps between hard target copies ('hard')."""
     tau: float = 0.005
     """Polyak rate per gradient step ('soft'): target ← (1 - τ) target + τ online."""
+    policy_average_tau: float | None = None
+    """The greedy policy (evaluations, export) is a Polyak average of the online network,
+    average ← (1 - rate) average + rate online after every gradient step; none: the online network."""
     epsilon: ScheduleConfig = field(default_factory=ScheduleConfig)
     """ε of ε-greedy exploration, by env step."""
     network: NetworkConfig = field(default_factory=NetworkConfig)
@@ -635,6 +638,11 @@ class DQNConfig:
             f"must be > 0, got {self.target_update_interval}",
         )
         require(0 < self.tau <= 1, "tau", f"must be in (0, 1], got {self.tau}")
+        require(
+            self.policy_average_tau is None or 0 < self.policy_average_tau <= 1,
+            "policy_average_tau",
+            f"must be in (0, 1] or none, got {self.policy_average_tau}",
+        )
         require(
             not (self.double and self.target_update == "none"),
             "double",

@@ -163,6 +163,28 @@ def test_hard_and_soft_target_updates():
         torch.testing.assert_close(t1, 0.75 * t0 + 0.25 * q)
 
 
+def test_the_greedy_policy_is_a_polyak_average_of_the_online_network_when_asked():
+    learner = make(learning_starts=0, train_freq=1, policy_average_tau=0.25)
+    plain = make(learning_starts=0, train_freq=1)
+    assert plain.policy is plain.q_net and learner.policy is learner.average_net is not learner.q_net
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        feed(learner, rng)
+        average_before = [p.clone() for p in learner.average_net.parameters()]
+        learner.update()
+        for a0, a1, q in zip(
+            average_before, learner.average_net.parameters(), learner.q_net.parameters(), strict=True
+        ):
+            torch.testing.assert_close(a1, 0.75 * a0 + 0.25 * q)
+    obs = np.random.default_rng(1).uniform(-1, 1, (64, 3)).astype(np.float32)
+    greedy = learner.act(obs, explore=False)
+    assert greedy.tolist() == learner.average_net(torch.from_numpy(obs)).argmax(1).tolist()
+    twin = make(seed=9, learning_starts=0, train_freq=1, policy_average_tau=0.25)
+    twin.load_state(roundtrip(learner.state()))
+    for p, q in zip(twin.average_net.parameters(), learner.average_net.parameters(), strict=True):
+        assert torch.equal(p, q)
+
+
 def test_prioritized_update_reweights_and_reprioritizes():
     learner = make(
         learning_starts=0,

@@ -139,6 +139,11 @@ class DQN:
             self._params if self.target_net is self.q_net else FlatParameters([self.target_net])
         )
         self.optimizer = Adam(self._params, lr=config.lr)
+        self.average_net = self.q_net
+        """The network the greedy policy uses: the online one, or its Polyak average."""
+        if config.policy_average_tau is not None:
+            self.average_net = copy.deepcopy(self.q_net).requires_grad_(False)
+            self._average_params = FlatParameters([self.average_net])
 
         replay = config.replay
         self.adder = NStepAdder(n=replay.n_step, gamma=config.gamma)
@@ -170,8 +175,8 @@ class DQN:
 
     @property
     def policy(self) -> nn.Module:
-        """The module to export: obs_BO (float32, flat) -> q_BA."""
-        return self.q_net
+        """The module to export, the greedy policy's: obs_BO (float32, flat) -> q_BA."""
+        return self.average_net
 
     @property
     def epsilon(self) -> float:
@@ -185,7 +190,7 @@ class DQN:
             return epsilon_greedy(
                 self.q_net, obs, epsilon=self.epsilon, n_actions=self.n_actions, rng=self.rng
             )
-        return greedy(self.q_net, obs)
+        return greedy(self.average_net, obs)
 
     def _obs_tensor(self, obs: np.ndarray) -> torch.Tensor:
         array = np.asarray(obs, dtype=np.float32)
@@ -282,6 +287,8 @@ class DQN:
                 self._target_params.copy_(self._params)
             elif cfg.target_update == "soft":
                 self._target_params.lerp_(self._params, cfg.tau)
+            if cfg.policy_average_tau is not None:
+                self._average_params.lerp_(self._params, cfg.policy_average_tau)
             return torch.stack((loss.detach(), q_B.detach().mean(), q_BA.detach().max(), td_B.abs().mean()))
 
     # --- state -------------------------------------------------------------------------
@@ -295,6 +302,9 @@ class DQN:
             "n_actions": self.n_actions,
             "q_net": cloned(self.q_net.state_dict()),
             "target_net": cloned(self.target_net.state_dict()) if self.target_net is not self.q_net else {},
+            "average_net": cloned(self.average_net.state_dict())
+            if self.average_net is not self.q_net
+            else {},
             "optimizer": cloned(self.optimizer.state_dict()),
             "replay": self.buffer.state(),
             "n_step": self.adder.state(),
@@ -308,6 +318,8 @@ class DQN:
         self.q_net.load_state_dict(state["q_net"])
         if self.target_net is not self.q_net:
             self.target_net.load_state_dict(state["target_net"])
+        if self.average_net is not self.q_net:
+            self.average_net.load_state_dict(state["average_net"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.buffer.load_state(state["replay"])
         self.adder.load_state(state["n_step"])
