@@ -672,6 +672,9 @@ class TD3Config:
     """Gradient steps (critic updates) per training round."""
     tau: float = 0.005
     """Polyak rate of the target actor and critics: target ← (1 - τ) target + τ online."""
+    policy_average_tau: float | None = None
+    """The deterministic policy (evaluations, export) is a Polyak average of the actor,
+    average ← (1 - rate) average + rate actor after every actor step; none: the actor itself."""
     twin: bool = True
     """Twin critics with the clipped double-Q target min(Q1, Q2); false is DDPG's single critic."""
     smoothing: bool = True
@@ -704,6 +707,11 @@ class TD3Config:
         require(self.train_freq > 0, "train_freq", f"must be > 0, got {self.train_freq}")
         require(self.gradient_steps > 0, "gradient_steps", f"must be > 0, got {self.gradient_steps}")
         require(0 < self.tau <= 1, "tau", f"must be in (0, 1], got {self.tau}")
+        require(
+            self.policy_average_tau is None or 0 < self.policy_average_tau <= 1,
+            "policy_average_tau",
+            f"must be in (0, 1] or none, got {self.policy_average_tau}",
+        )
         require(self.policy_noise >= 0, "policy_noise", f"must be >= 0, got {self.policy_noise}")
         require(self.noise_clip >= 0, "noise_clip", f"must be >= 0, got {self.noise_clip}")
         require(self.policy_delay >= 1, "policy_delay", f"must be >= 1, got {self.policy_delay}")

@@ -131,6 +131,29 @@ def test_targets_move_by_polyak_averaging_on_actor_steps():
         torch.testing.assert_close(t1, 0.9 * t0 + 0.1 * p)
 
 
+def test_the_deterministic_policy_is_a_polyak_average_of_the_actor_when_asked():
+    learner = make(learning_starts=0, batch_size=8, policy_delay=1, policy_average_tau=0.5)
+    assert learner.policy is learner.actor_average is not learner.actor
+    plain = make()
+    assert plain.policy is plain.actor_average is plain.actor
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        feed(learner, rng)
+        before = [p.clone() for p in learner.actor_average.parameters()]
+        learner.update()
+        for a0, a1, p in zip(
+            before, learner.actor_average.parameters(), learner.actor.parameters(), strict=True
+        ):
+            torch.testing.assert_close(a1, 0.5 * a0 + 0.5 * p)
+    obs = np.random.default_rng(1).uniform(-1, 1, (5, 3)).astype(np.float32)
+    expected = learner.to_env_action(learner.actor_average(torch.from_numpy(obs)).detach().numpy())
+    np.testing.assert_allclose(learner.act(obs, explore=False), expected, rtol=1e-6)
+    twin = make(seed=4, learning_starts=0, batch_size=8, policy_delay=1, policy_average_tau=0.5)
+    twin.load_state(roundtrip(learner.state()))
+    for p, q in zip(twin.actor_average.parameters(), learner.actor_average.parameters(), strict=True):
+        assert torch.equal(p, q)
+
+
 def test_actions_respect_the_bounds_and_warm_up_is_uniform():
     learner = make(learning_starts=100)
     obs = np.zeros((500, 3), np.float32)

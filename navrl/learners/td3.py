@@ -130,6 +130,11 @@ class TD3:
         self.actor_optimizer = Adam(self._actor_params, lr=config.actor_lr)
         self.critic_optimizer = Adam(self._critic_params, lr=config.critic_lr)
         self._actor_target_params = FlatParameters([self.actor_target])
+        self.actor_average = self.actor
+        """The actor the deterministic policy uses: the online one, or its Polyak average."""
+        if config.policy_average_tau is not None:
+            self.actor_average = copy.deepcopy(self.actor).requires_grad_(False)
+            self._actor_average_params = FlatParameters([self.actor_average])
         self._critic_target_params = FlatParameters([self.critics_target])
 
         replay = config.replay
@@ -160,8 +165,9 @@ class TD3:
 
     @property
     def policy(self) -> nn.Module:
-        """The module to export: obs_BO (float32, flat) -> action_BA in [-1, 1]^A (tanh)."""
-        return self.actor
+        """The module to export, the deterministic policy's: obs_BO (float32, flat) -> action_BA
+        in [-1, 1]^A (tanh)."""
+        return self.actor_average
 
     @property
     def noise_std(self) -> float:
@@ -174,7 +180,7 @@ class TD3:
         obs = torch.from_numpy(np.asarray(obs_BO, np.float32).reshape(-1, self.obs_size)).to(self.device)
         if not explore:
             with torch.inference_mode():
-                action_BA = self.actor(obs).cpu().numpy()
+                action_BA = self.actor_average(obs).cpu().numpy()
         elif self.step < self.config.learning_starts:
             action_BA = self.rng.uniform(-1.0, 1.0, (obs.shape[0], self.action_size)).astype(np.float32)
         else:
@@ -296,6 +302,8 @@ class TD3:
             self.actor_updates += 1
             self._actor_target_params.lerp_(self._actor_params, cfg.tau)
             self._critic_target_params.lerp_(self._critic_params, cfg.tau)
+            if cfg.policy_average_tau is not None:
+                self._actor_average_params.lerp_(self._actor_params, cfg.policy_average_tau)
             actor_loss = actor_loss_t.item()
 
         with torch.no_grad():
@@ -320,6 +328,9 @@ class TD3:
             "action_size": self.action_size,
             "actor": cloned(self.actor.state_dict()),
             "actor_target": cloned(self.actor_target.state_dict()),
+            "actor_average": cloned(self.actor_average.state_dict())
+            if self.actor_average is not self.actor
+            else {},
             "critics": cloned(self.critics.state_dict()),
             "critics_target": cloned(self.critics_target.state_dict()),
             "actor_optimizer": cloned(self.actor_optimizer.state_dict()),
@@ -340,6 +351,8 @@ class TD3:
         check_state(state, "td3", obs_size=self.obs_size, action_size=self.action_size)
         self.actor.load_state_dict(state["actor"])
         self.actor_target.load_state_dict(state["actor_target"])
+        if self.actor_average is not self.actor:
+            self.actor_average.load_state_dict(state["actor_average"])
         self.critics.load_state_dict(state["critics"])
         self.critics_target.load_state_dict(state["critics_target"])
         self.actor_optimizer.load_state_dict(state["actor_optimizer"])
