@@ -72,7 +72,9 @@ class BatchMirror:
         flip_B = torch.from_numpy(rng.random(len(batch.reward_B)) < 0.5).to(self.obs_sign.device)
 
         def obs(obs_BO: torch.Tensor) -> torch.Tensor:
-            return torch.where(flip_B[:, None], obs_BO[:, self.obs_index] * self.obs_sign, obs_BO)
+            return torch.where(
+                flip_B[:, None], obs_BO.index_select(1, self.obs_index) * self.obs_sign, obs_BO
+            )
 
         if self.action_index is not None:
             action = torch.where(flip_B, self.action_index[batch.action_B], batch.action_B)

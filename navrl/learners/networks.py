@@ -95,16 +95,23 @@ def mlp(in_size: int, hidden_sizes: Sequence[int], out_size: int | None, *, acti
 
 
 class DuelingHead(nn.Module):
-    """Q_BA = V_B1 + A_BA - mean_A(A_BA) (Wang et al. 2016), from a shared torso feature."""
+    """Q_BA = V_B1 + A_BA - mean_A(A_BA) (Wang et al. 2016), from a shared torso feature.
+
+    The mean is taken as a product with the centring matrix I - 1/A: one small matmul costs
+    less than a reduction kernel on a CPU, in the forward and the backward pass.
+    """
 
     def __init__(self, in_size: int, n_actions: int) -> None:
         super().__init__()
         self.value = nn.Linear(in_size, 1)
         self.advantage = nn.Linear(in_size, n_actions)
+        centring = torch.eye(n_actions) - 1.0 / n_actions
+        self.register_buffer("centring_AA", centring, persistent=False)
 
     def forward(self, feature_BH: torch.Tensor) -> torch.Tensor:
-        adv_BA = self.advantage(feature_BH)
-        return self.value(feature_BH) + adv_BA - adv_BA.mean(dim=1, keepdim=True)
+        adv_BA = F.linear(feature_BH, self.advantage.weight, self.advantage.bias)
+        value_B1 = F.linear(feature_BH, self.value.weight, self.value.bias)
+        return torch.addmm(value_B1, adv_BA, self.centring_AA)  # V + (A - mean A), broadcast over A
 
 
 def q_network(obs_size: int, n_actions: int, config: NetworkConfig, *, dueling: bool) -> nn.Module:

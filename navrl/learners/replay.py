@@ -59,9 +59,16 @@ def _tensors(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
 
 
 class ReplayBuffer:
-    """A ring buffer of transitions in preallocated numpy arrays with explicit dtypes; uniform sampling."""
+    """A ring buffer of transitions in preallocated numpy arrays with explicit dtypes; uniform sampling.
+
+    Everything but the action lives in one float32 table, a row per transition (obs, next_obs,
+    reward, discount, terminated, truncated), so that a batch is two gathers instead of seven:
+    the per-call cost of indexing and of turning arrays into tensors is most of the cost of
+    sampling. ``obs``, ``next_obs``, ... are column views of that table.
+    """
 
     _FIELDS = Transitions._fields
+    _FLAGS = ("terminated", "truncated")
 
     def __init__(
         self,
@@ -74,14 +81,18 @@ class ReplayBuffer:
     ) -> None:
         self.capacity = capacity
         self.device = torch.device(device)
+        self.obs_size = obs_size
         # np.zeros maps pages lazily: a large buffer costs memory only as it fills.
-        self.obs = np.zeros((capacity, obs_size), np.float32)
+        self._table = np.zeros((capacity, 2 * obs_size + 4), np.float32)
+        o = obs_size
+        self.obs = self._table[:, :o]
+        self.next_obs = self._table[:, o : 2 * o]
+        self.reward = self._table[:, 2 * o]
+        self.discount = self._table[:, 2 * o + 1]
+        self.terminated = self._table[:, 2 * o + 2]
+        """1.0 where terminated (a column of the float table)."""
+        self.truncated = self._table[:, 2 * o + 3]
         self.action = np.zeros((capacity, *action_shape), action_dtype)
-        self.reward = np.zeros(capacity, np.float32)
-        self.next_obs = np.zeros((capacity, obs_size), np.float32)
-        self.terminated = np.zeros(capacity, np.bool_)
-        self.truncated = np.zeros(capacity, np.bool_)
-        self.discount = np.zeros(capacity, np.float32)
         self.pos = 0
         """The slot the next transition is written to."""
         self.size = 0
@@ -114,21 +125,25 @@ class ReplayBuffer:
         def tensor(array: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(array).to(self.device, non_blocking=True)
 
+        rows_BC = tensor(self._table.take(index_B, axis=0))
+        o = self.obs_size
         return Batch(
-            obs_BO=tensor(self.obs[index_B]),
-            action_B=tensor(self.action[index_B]),
-            reward_B=tensor(self.reward[index_B]),
-            next_obs_BO=tensor(self.next_obs[index_B]),
-            terminated_B=tensor(self.terminated[index_B]),
-            truncated_B=tensor(self.truncated[index_B]),
-            discount_B=tensor(self.discount[index_B]),
+            obs_BO=rows_BC[:, :o],
+            action_B=tensor(self.action.take(index_B, axis=0)),
+            reward_B=rows_BC[:, 2 * o],
+            next_obs_BO=rows_BC[:, o : 2 * o],
+            terminated_B=rows_BC[:, 2 * o + 2] != 0,
+            truncated_B=rows_BC[:, 2 * o + 3] != 0,
+            discount_B=rows_BC[:, 2 * o + 1],
             weight_B=None if weight_B is None else tensor(weight_B.astype(np.float32)),
-            index_B=tensor(index_B.astype(np.int64)),
+            index_B=tensor(np.asarray(index_B, np.int64)),
         )
 
     def state(self) -> dict[str, Any]:
         """Contents and pointers as tensors (only the filled slots)."""
         arrays = {name: getattr(self, name)[: self.size] for name in self._FIELDS}
+        for name in self._FLAGS:
+            arrays[name] = arrays[name] != 0
         return {"pos": self.pos, "size": self.size, "capacity": self.capacity, **_tensors(arrays)}
 
     def load_state(self, state: dict[str, Any]) -> None:
