@@ -811,7 +811,10 @@ def _nav_td3() -> TD3Config:
         batch_size=128,
         learning_starts=5_000,
         train_freq=2,
+        policy_average_tau=0.002,
         exploration_noise=ScheduleConfig(kind="linear", start=0.6, end=0.1, decay_steps=100_000),
+        actor=NetworkConfig(hidden_sizes=(128, 128)),
+        critic=NetworkConfig(hidden_sizes=(128, 128)),
         replay=ReplayConfig(capacity=300_000),
     )
 
@@ -886,4 +889,25 @@ def build_run_config(
     explicit_action = "action" in from_file.get("sim", {}) or "sim.action" in pairs
     if not explicit_action:
         data["sim"]["action"] = "continuous" if data.get("algo") == "td3" else "discrete"
+    _let_presets_replace_default_widths(data, from_file, pairs)
     return from_dict(RunConfig, data)
+
+
+def _let_presets_replace_default_widths(
+    data: dict[str, Any], from_file: Mapping[str, Any], pairs: Mapping[str, Any]
+) -> None:
+    """A network ``preset`` chosen without ``hidden_sizes`` replaces the run default's widths
+    (which need not be NetworkConfig's, e.g. TD3's (128, 128)); choosing both stays an error."""
+    explicit = set(flatten(from_file))
+    for dotted, value in pairs.items():
+        explicit |= set(flatten({dotted: value})) if isinstance(value, Mapping) else {dotted}
+    for key in explicit:
+        head, _, leaf = key.rpartition(".")
+        widths = f"{head}.hidden_sizes"
+        if leaf != "preset" or widths in explicit:
+            continue
+        node: Any = data
+        for part in head.split("."):
+            node = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, dict) and node.get("preset") not in (None, "none"):
+            node["hidden_sizes"] = list(NetworkConfig().hidden_sizes)

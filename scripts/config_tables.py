@@ -1,12 +1,17 @@
 """Print the README's settings tables (markdown) from the config dataclasses' docstrings.
 
-    .venv/bin/python scripts/config_tables.py > /tmp/tables.md
+.venv/bin/python scripts/config_tables.py > /tmp/tables.md
+.venv/bin/python scripts/config_tables.py --write README.md    # replace them in place
 """
 
 from __future__ import annotations
 
+import argparse
+import io
 import json
 import math
+from contextlib import redirect_stdout
+from pathlib import Path
 
 from navrl.config import RunConfig, describe
 
@@ -18,7 +23,7 @@ def cell(value: object) -> str:
     return f"`{text if len(text) <= 40 else text[:37] + '…'}`"
 
 
-def main() -> None:
+def tables() -> None:
     sections: dict[str, list[dict]] = {}
     for row in describe(RunConfig):
         sections.setdefault(row["key"].split(".")[0], []).append(row)
@@ -26,6 +31,27 @@ def main() -> None:
         print(f"\n#### `{name}`\n\n| key | default | meaning |\n|---|---|---|")
         for row in rows:
             print(f"| `{row['key']}` | {cell(row['default'])} | {row['help']} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--write", metavar="README", help="replace the tables in this file instead of printing"
+    )
+    args = parser.parse_args()
+    if args.write is None:
+        tables()
+        return
+    out = io.StringIO()
+    with redirect_stdout(out):
+        tables()
+    path = Path(args.write)
+    text = path.read_text()
+    start = text.index("\n#### `algo`")
+    end = text.index("\n## ", start)
+    path.write_text(text[:start] + out.getvalue().rstrip("\n") + "\n" + text[end:])
 
 
 if __name__ == "__main__":

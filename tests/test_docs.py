@@ -21,9 +21,10 @@ def test_readme_settings_tables_match_the_code() -> None:
     import io
     import runpy
 
+    script = runpy.run_path(str(ROOT / "scripts" / "config_tables.py"))
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
-        runpy.run_path(str(ROOT / "scripts" / "config_tables.py"), run_name="__main__")
+        script["tables"]()
     stale = [line for line in out.getvalue().splitlines() if line.startswith("| `") and line not in README]
     assert not stale, f"README.md settings rows out of date (rerun scripts/config_tables.py): {stale[:5]}"
 

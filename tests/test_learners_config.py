@@ -94,3 +94,14 @@ def test_settings_round_trip_override_and_document_themselves():
     for cls in (DQNConfig, TD3Config):
         docs = field_docs(cls)
         assert set(docs) == set(cls.__dataclass_fields__), f"{cls.__name__} has a field without a docstring"
+
+
+def test_a_preset_replaces_the_run_defaults_widths_but_not_widths_set_beside_it():
+    from navrl.config import build_run_config
+
+    cfg = build_run_config(options={"algo": "td3"}, overrides=["td3.critic.preset=deep"])
+    assert cfg.td3.critic.sizes == (256, 256, 256) and cfg.td3.actor.sizes == (128, 128)
+    toml_like = build_run_config(options={"algo": "td3"}, overrides=['td3.actor={preset="shallow"}'])
+    assert toml_like.td3.actor.sizes == (256,)
+    with pytest.raises(ConfigError, match="not both"):
+        build_run_config(overrides=["dqn.network.preset=deep", "dqn.network.hidden_sizes=[64]"])
