@@ -741,13 +741,13 @@ class TrainConfig:
 
     steps: int = 200_000
     """Env steps to train for, all robots together (navrl resume --steps extends it)."""
-    envs: int = 1
+    envs: int = 4
     """Robots trained side by side in one world (VecNavEnv); actions are chosen in one batch."""
     seed: int = 0
     """Run seed (0..99,999): network init, exploration, replay sampling and training episodes."""
-    eval_every: int = 5_000
+    eval_every: int = 10_000
     """Env steps between evaluations."""
-    eval_episodes: int = 10
+    eval_episodes: int = 50
     """Episodes per periodic evaluation (fixed validation seeds, deterministic policy; at most 1,000)."""
     checkpoint_every: int = 10_000
     """Env steps between resumable checkpoints; a kill -9 loses at most this many."""
@@ -757,7 +757,7 @@ class TrainConfig:
     """Env steps per row of training metrics (episode returns, outcomes, losses, SPS)."""
     torch_threads: int = 1
     """Threads torch uses (1 is fastest on 2 cores: the other runs the lidar rays)."""
-    mirror: bool = False
+    mirror: bool = True
     """Also learn from the left-right mirror image of a random half of every batch (the
     task is symmetric: the mirrored robot, turning the other way, earns the same reward)."""
     stop_at_success: float | None = None
@@ -800,6 +800,7 @@ def _nav_dqn() -> DQNConfig:
         dueling=True,
         target_update="soft",
         tau=0.005,
+        policy_average_tau=0.001,
         epsilon=ScheduleConfig(kind="linear", start=1.0, end=0.05, decay_steps=40_000),
         replay=ReplayConfig(capacity=200_000, n_step=3),
     )
