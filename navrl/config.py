@@ -356,6 +356,10 @@ class ProgressReward:
     """Gap between footprint and nearest obstacle below which the penalty applies (m)."""
     obstacle_penalty: float = 0.2
     """Penalty per step at contact, falling linearly to 0 at obstacle_margin_m."""
+    turn_change_penalty: float = 0.1
+    """Penalty per step for changing the turn rate, times |ω - ω_prev| / ω_max: turning back and
+    forth costs (without it a greedy DQN policy can spin left-right forever). The reward then
+    depends on the last command, which the observation holds unless observation.last_command=false."""
 
     def __post_init__(self) -> None:
         require(self.obstacle_margin_m > 0, "obstacle_margin_m", f"must be > 0, got {self.obstacle_margin_m}")

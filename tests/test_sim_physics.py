@@ -217,6 +217,18 @@ def test_progress_reward_pays_for_distance_gained() -> None:
     env.close()
 
 
+def test_changing_the_turn_rate_costs_in_proportion_to_the_change() -> None:
+    env = NavEnv(world="empty", overrides={**EXACT, "reward.progress.obstacle_penalty": 0.0})
+    p = env.config.reward.progress
+    env.reset(seed=0, options={"start": (0.0, 0.0, 0.0), "goal": (2.0, 2.0)})
+    rewards = [env.step(a)[1] for a in (6, 6, 5, 3)]  # spin left, again, spin right, half left
+    progress = [r - p.step for r in rewards]
+    # from rest to +ω_max: a change of 1; no change; +ω_max to -ω_max: 2; -ω_max to +ω_max/2: 1.5
+    assert progress[:3] == pytest.approx([-p.turn_change_penalty, 0.0, -2 * p.turn_change_penalty])
+    assert progress[3] < -1.5 * p.turn_change_penalty + p.progress_per_m * 0.05 + 1e-6
+    env.close()
+
+
 def test_ray_batches_above_the_pybullet_limit_are_split() -> None:
     world = BulletWorld(ray_threads=0)
     world.add_obstacles([box_outline(1.0, 1.0)], 2.0, 0.0)

@@ -219,6 +219,7 @@ class NavSim:
             raise ValueError(f"expected {self.n} actions, got {len(v_N)}")
         collided = self._move(v_N, w_N)
         self.steps += 1
+        w_prev_N = self.last_w
         self.last_v, self.last_w = v_N, w_N
         d_prev = self.dist
         self.dist = np.hypot(self.goal_x - self.x, self.goal_y - self.y)
@@ -234,6 +235,8 @@ class NavSim:
             min_range_N=self.true_ranges_NB.min(axis=1),
             v_N=v_N,
             w_N=w_N,
+            w_prev_N=w_prev_N,
+            omega_max_radps=self.config.robot.omega_max_radps,
             success_N=success,
             collision_N=collided,
             robot_radius_m=self.config.robot.radius_m,

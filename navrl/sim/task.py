@@ -135,6 +135,8 @@ def reward(
     min_range_N: np.ndarray,
     v_N: np.ndarray,
     w_N: np.ndarray,
+    w_prev_N: np.ndarray,
+    omega_max_radps: float,
     success_N: np.ndarray,
     collision_N: np.ndarray,
     robot_radius_m: float,
@@ -142,8 +144,9 @@ def reward(
     """The step reward for each robot.
 
     ``progress``: progress_per_m · (d_prev - d_now) + step - obstacle_penalty ·
-    clip(1 - gap / obstacle_margin_m, 0, 1), where gap = min range - robot radius, plus goal
-    on success and collision on collision.
+    clip(1 - gap / obstacle_margin_m, 0, 1) - turn_change_penalty · |ω - ω_prev| / ω_max,
+    where gap = min range - robot radius and ω_prev the previous command's turn rate (0 at
+    an episode's start), plus goal on success and collision on collision.
 
     ``drlnav`` (DRL-robot-navigation): goal on success, collision on collision, else
     linear_gain · v - angular_gain · |ω| - obstacle_gain · max(0, obstacle_range_m - min range).
@@ -153,6 +156,8 @@ def reward(
         gap = min_range_N - robot_radius_m
         near = np.minimum(np.maximum(1.0 - gap / p.obstacle_margin_m, 0.0), 1.0)
         r = p.progress_per_m * (d_prev_N - d_now_N) + p.step - p.obstacle_penalty * near
+        if p.turn_change_penalty:
+            r = r - p.turn_change_penalty / omega_max_radps * np.abs(w_N - w_prev_N)
         return r + success_N * p.goal + collision_N * p.collision
     d = config.drlnav
     r3 = np.maximum(0.0, d.obstacle_range_m - min_range_N)
