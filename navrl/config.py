@@ -743,7 +743,7 @@ MAX_RUN_SEED = 99_999
 class TrainConfig:
     """How long to train and how often to evaluate, checkpoint and log."""
 
-    steps: int = 200_000
+    steps: int = 150_000
     """Env steps to train for, all robots together (navrl resume --steps extends it)."""
     envs: int = 4
     """Robots trained side by side in one world (VecNavEnv); actions are chosen in one batch."""
@@ -798,9 +798,9 @@ def _nav_dqn() -> DQNConfig:
     """DQN settings for lidar navigation (the defaults of `navrl train --algo dqn`)."""
     return DQNConfig(
         lr=5e-4,
-        batch_size=128,
+        batch_size=256,
         learning_starts=2_000,
-        train_freq=2,
+        train_freq=4,
         dueling=True,
         target_update="soft",
         tau=0.005,
