@@ -9,18 +9,63 @@ the policy's weights, which is all that evaluation and export need.
 from __future__ import annotations
 
 import io
+import itertools
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from navrl.config import RunConfig
-from navrl.errors import NavrlError
+from navrl.config import RunConfig, from_dict
+from navrl.errors import ConfigError, NavrlError
 from navrl.learners import DQN, TD3
 from navrl.learners.mirror import Mirror
 
 Learner = DQN | TD3
+
+
+def run_config(run: Any) -> RunConfig:
+    """The RunConfig a stored run was created with; a one-line NavrlError when its row is
+    damaged or holds settings this navrl cannot read (``run``: a :class:`navrl.store.Run`)."""
+    if run.damaged:
+        raise NavrlError(f"run {run.id} ({run.name}): {run.damaged}; `navrl runs delete {run.id}` removes it")
+    try:
+        return from_dict(RunConfig, run.config)
+    except ConfigError as exc:
+        raise NavrlError(
+            f"run {run.id} ({run.name}): its stored config is not one this navrl reads: {exc}"
+        ) from None
+
+
+def check_memory(cfg: RunConfig, observation_size: int, n_actions: int = 2) -> None:
+    """Refuse, before a run is stored, a learner larger than this machine's memory: a replay
+    buffer (allocated lazily, it would fail only once it filled, hours in) or networks too
+    wide to allocate."""
+    import os
+
+    learner = cfg.dqn if cfg.algo == "dqn" else cfg.td3
+    nets = [cfg.dqn.network] if cfg.algo == "dqn" else [cfg.td3.actor, cfg.td3.critic, cfg.td3.critic]
+    parameters = 0
+    for net in nets:
+        widths = [observation_size + 2, *net.sizes, n_actions]
+        parameters += sum(a * b + b for a, b in itertools.pairwise(widths))
+    # online, target and averaged copies, a gradient and Adam's two moments: 6 floats each
+    needed = parameters * 4 * 6
+    what = f"networks of {parameters:,} parameters"
+    if learner.replay.enabled:
+        row_bytes = (2 * observation_size + 4) * 4 + (8 if cfg.algo == "dqn" else 4 * 2)
+        if learner.replay.prioritized.enabled:
+            row_bytes += 4 * 8  # the sum and min trees: float64 leaves and their parents
+        needed += learner.replay.capacity * row_bytes
+        what = f"{cfg.algo}.replay.capacity {learner.replay.capacity:,} and {what}"
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # not a POSIX system: nothing to compare with
+        return
+    if needed > total:
+        raise NavrlError(
+            f"{what} need {needed / 2**30:,.1f} GiB of memory; this machine has {total / 2**30:,.1f} GiB"
+        )
 
 
 def make_learner(

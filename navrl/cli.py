@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Annotated
 
@@ -16,8 +16,17 @@ from rich.table import Table
 from navrl import __version__
 from navrl.errors import NavrlError
 
+_COMMAND = {"done": False}
+"""Whether this process's command has done its work (a signal after that changes nothing)."""
+
+
+def _command_done(*_args: object, **_kwargs: object) -> None:
+    _COMMAND["done"] = True
+
+
 app = typer.Typer(
     name="navrl",
+    result_callback=_command_done,
     help="Train deep-RL agents for mapless lidar navigation in pybullet; every run kept in a SQL store.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
@@ -50,6 +59,34 @@ def user_errors() -> Iterator[None]:
         raise typer.Exit(130) from None
 
 
+def guard_outputs(
+    outputs: dict[str, str | Path | None],
+    *,
+    inputs: tuple[str | Path | None, ...] = (),
+    store: str | None = None,
+    suffix: str | None = None,
+) -> list[Path]:
+    """The one check of the files a command is told to write (``-o``, ``--record``, ``--plot``),
+    made before any work: :func:`navrl.outputs.check_output`, with the command's input files
+    and the files of the store it would use (``--store``, ``$NAVRL_STORE`` or the default)
+    protected; ``suffix`` (``.png``): the only kind of file these outputs can be. Returns the
+    protected list, for the writer to check again."""
+    from navrl.outputs import check_output, store_files
+    from navrl.store import resolve_store_url
+
+    protect = [Path(p) for p in inputs if p is not None and Path(p).is_file()]
+    with suppress(NavrlError):  # a malformed store URL is reported by the command that opens it
+        protect += store_files(resolve_store_url(store))
+    for option, path in outputs.items():
+        if path is None:
+            continue
+        check_output(path, protect=protect)
+        if suffix is not None and not str(path).lower().endswith(suffix):
+            kind = suffix.lstrip(".").upper()
+            raise NavrlError(f"cannot write {path}: {option} writes a {kind} file; name it *{suffix}")
+    return protect
+
+
 def print_json(data: object) -> None:
     """Machine-readable output: plain JSON on stdout, nothing else."""
     typer.echo(json.dumps(data, indent=2, allow_nan=False))
@@ -68,27 +105,43 @@ def main(
     ] = False,
 ) -> None:
     """navrl: mapless lidar navigation with deep RL."""
+    _COMMAND["done"] = False
     _interrupt_on_termination()
 
 
 def _interrupt_on_termination() -> None:
     """SIGTERM and SIGHUP (a closed terminal, `kill`, a job scheduler) stop a command the way
     Ctrl-C does: temporary files are removed and it exits 130 with one line. Training installs
-    its own handlers on top (it checkpoints first)."""
+    its own handlers on top (it checkpoints first). Once the command has done its work, a
+    signal no longer changes its exit code: while the interpreter shuts down (Python puts the
+    default handlers back, and torch can take a while to unload) the signals are ignored."""
+    import atexit
     import signal
     import threading
 
     def interrupt(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
+        if not _COMMAND["done"]:
+            raise KeyboardInterrupt
+
+    def ignore_signals() -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, signal.SIG_IGN)
 
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, interrupt)
+        if not _COMMAND.get("atexit"):
+            atexit.register(ignore_signals)
+            _COMMAND["atexit"] = True
 
 
 # -- navrl worlds -------------------------------------------------------------------------
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")]
+MAX_EPISODES = 1_000_000
+"""Most episodes one command runs (about 3 hours at 100 episodes a second)."""
+MAX_PANELS = 400
+"""Most episodes one picture draws (a 20 × 20 grid of panels)."""
 
 
 @worlds_app.command("list")
@@ -126,6 +179,7 @@ def worlds_show(
     from navrl.sim.worlds import describe_world, get_world
 
     with user_errors():
+        protect = guard_outputs({"-o": output}, inputs=(name,), suffix=".png")
         world = get_world(name)
         info = describe_world(world)
         if output is not None:
@@ -135,7 +189,7 @@ def worlds_show(
             env = NavEnv(world=name)
             try:
                 env.reset(seed=seed)
-                save_png(snapshot(env.sim, 0), output, title=f"{world.name} (seed {seed})")
+                save_png(snapshot(env.sim, 0), output, title=f"{world.name} (seed {seed})", protect=protect)
             finally:
                 env.close()
             info["picture"] = str(output)
@@ -175,7 +229,7 @@ def config_keys(as_json: JsonOpt = False) -> None:
 @app.command()
 def rollout(
     world: Annotated[str, typer.Option(help="World name or world file.")] = "boxes",
-    episodes: Annotated[int, typer.Option(min=1, help="Number of episodes.")] = 10,
+    episodes: Annotated[int, typer.Option(min=1, max=MAX_EPISODES, help="Number of episodes.")] = 10,
     seed: Annotated[int, typer.Option(help="Seed of the first episode; episode k uses seed + k.")] = 0,
     action: Annotated[str, typer.Option(help="Action space: discrete or continuous.")] = "discrete",
     overrides: Annotated[
@@ -281,7 +335,10 @@ StepsOpt = Annotated[int | None, typer.Option("--steps", min=1, help="Env steps 
 SeedOpt = Annotated[int | None, typer.Option("--seed", min=0, help="Run seed, 0..99,999.")]
 NameOpt = Annotated[str | None, typer.Option("--name", help="A unique name (generated when left out).")]
 ConfigOpt = Annotated[
-    Path | None, typer.Option("--config", help="A TOML config file ([sim.lidar], [dqn] …).")
+    Path | None,
+    typer.Option(
+        "--config", help=r"A config file: TOML (tables such as \[sim.lidar], \[dqn]) or JSON (*.json)."
+    ),
 ]
 SetOpt = Annotated[
     list[str] | None,
@@ -296,19 +353,29 @@ EnvsOpt = Annotated[
 
 def _open_store(url: str | None, *, create: bool = False):
     """The store; only the commands that make runs (``create``) bring a new SQLite file into being,
-    so that a mistyped path or a command run in the wrong folder leaves no empty store behind."""
+    so that a mistyped path or a command run in the wrong folder leaves no empty store behind.
+    An in-memory database is refused: what a command stores there would vanish with it."""
     from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import ArgumentError
 
+    from navrl.outputs import store_files
     from navrl.store import Store, resolve_store_url
 
     resolved = resolve_store_url(url)
-    if not create:
-        parsed = make_url(resolved)
-        path = parsed.database
-        if parsed.get_backend_name() == "sqlite" and path and path != ":memory:" and not Path(path).exists():
-            raise NavrlError(
-                f"no store at {path}: `navrl train` creates one (or name another: --store, $NAVRL_STORE)"
-            )
+    try:
+        sqlite = make_url(resolved).get_backend_name() == "sqlite"
+    except (ArgumentError, ValueError):  # Store.open reports a malformed URL
+        sqlite = False
+    files = store_files(resolved) if sqlite else []
+    if sqlite and not files:
+        raise NavrlError(
+            f"store {resolved} is an in-memory database: everything this command stores would vanish "
+            "when it ends; give a file (--store runs.db) or a server URL"
+        )
+    if not create and files and not files[0].exists():
+        raise NavrlError(
+            f"no store at {files[0]}: `navrl train` creates one (or name another: --store, $NAVRL_STORE)"
+        )
     return Store.open(resolved)
 
 
@@ -336,6 +403,10 @@ def _create(store, *, algo, world, steps, seed, name, config_file, overrides, en
     # A world that is unknown, or too small for the task, fails before the run is stored;
     # so does a mirror the sensor or the action table cannot have.
     check_task_fits(cfg.sim, get_world(cfg.sim.world))
+    from navrl.checkpoints import check_memory
+    from navrl.sim.robot import ObsLayout
+
+    check_memory(cfg, ObsLayout.of(cfg.sim).size)
     if cfg.train.mirror:
         from navrl.sim.robot import mirror_symmetry
 
@@ -393,13 +464,14 @@ def create(
         _announce(run, False)
 
 
-def _train_run(st, run, *, resume: bool, as_json: bool) -> None:
+def _train_run(st, run, *, resume: bool, as_json: bool, steps: int | None = None) -> None:
     """Train ``run`` with a progress bar; exit 130 when interrupted."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from navrl.train import INTERRUPTED_EXIT_CODE, prepare, stop_on_signals
 
-    trainer = prepare(st, run, resume=resume)
+    trainer = prepare(st, run, resume=resume, steps=steps)
+    run = trainer.run
     _announce(run, as_json)
     bar = Progress(
         TextColumn("[bold]{task.description}"),
@@ -421,8 +493,12 @@ def _train_run(st, run, *, resume: bool, as_json: bool) -> None:
     try:
         with bar, stop_on_signals() as stop:
             result = trainer.train(stop)
-    except BaseException:
-        st.update_status(run.id, "failed")
+    except BaseException as exc:
+        from navrl.store import RunOwnedError
+
+        if not isinstance(exc, RunOwnedError):  # a run another process took over is not ours to mark
+            with suppress(NavrlError):  # already marked (a diverged run), or the store is unwritable
+                st.update_status(run.id, "failed")
         raise
     finally:
         trainer.close()
@@ -516,17 +592,7 @@ def resume(
     """Continue a run exactly where its latest checkpoint left it."""
     with user_errors(), _open_store(store) as st:
         run = st.get_run(run_ref)
-        if steps is not None:
-            if steps <= run.steps_done:
-                raise NavrlError(
-                    f"run {run.id} ({run.name}) has done {run.steps_done:,} steps; --steps must be more"
-                )
-            run = st.update_run(run.id, steps_planned=steps)
-        if run.status == "created":
-            raise NavrlError(
-                f"run {run.id} ({run.name}) has not started; train it with `navrl train {run.id}`"
-            )
-        _train_run(st, run, resume=True, as_json=as_json)
+        _train_run(st, run, resume=True, as_json=as_json, steps=steps)
 
 
 def _print_evaluation(ev: dict, *, title: str) -> None:
@@ -552,7 +618,7 @@ def eval_cmd(
     run_ref: RunArg,
     checkpoint: Annotated[str, typer.Option(help="best, last, or a step number.")] = "best",
     world: Annotated[str | None, typer.Option(help="Evaluate in another world (transfer).")] = None,
-    episodes: Annotated[int, typer.Option(min=1, help="Episodes (fixed seeds).")] = 200,
+    episodes: Annotated[int, typer.Option(min=1, max=MAX_EPISODES, help="Episodes (fixed seeds).")] = 200,
     seed: Annotated[
         int, typer.Option(min=0, max=10**8, help="Evaluation seed: episode k uses env seed 10^9 + seed + k.")
     ] = 0,
@@ -574,6 +640,8 @@ def eval_cmd(
     """Measure a checkpoint on fixed episodes: success / collision / timeout with 95% CIs, return, SPL."""
     from navrl.evaluate import evaluate_checkpoint
 
+    with user_errors():
+        guard_outputs({"--record": record}, inputs=(world,), store=store, suffix=".mcap")
     with user_errors(), _open_store(store) as st:
         result, ckpt = evaluate_checkpoint(
             st,
@@ -602,10 +670,8 @@ def eval_cmd(
 
 
 def _owner_gone(run) -> bool:
-    """A `running` run whose process is gone (kill -9, a crash): resume continues it."""
-    from navrl.train import owner_alive
-
-    return run.status == "running" and not owner_alive(run)
+    """A `running` run whose process is gone (kill -9, a crash, a lapsed lease): resume continues it."""
+    return run.status == "running" and not run.owner_alive()
 
 
 def _run_row(run) -> dict:
@@ -616,6 +682,7 @@ def _run_row(run) -> dict:
         "world": run.world,
         "status": run.status,
         "owner_gone": _owner_gone(run),
+        "damaged": run.damaged,
         "seed": run.seed,
         "steps_done": run.steps_done,
         "steps_planned": run.steps_planned,
@@ -651,12 +718,25 @@ def runs_list(
             row["name"],
             row["algo"],
             row["world"],
-            row["status"] + (" (owner gone)" if row["owner_gone"] else ""),
+            row["status"]
+            + (" (owner gone)" if row["owner_gone"] else "")
+            + (" (damaged)" if row["damaged"] else ""),
             str(row["seed"]),
             f"{row['steps_done']:,}/{row['steps_planned']:,}",
             success,
         )
     console.print(table)
+    _warn_damaged(runs)
+
+
+def _warn_damaged(runs) -> None:
+    for run in runs:
+        if run.damaged:
+            err_console.print(
+                f"[yellow]warning:[/] run {run.id} ({escape(run.name)}): {escape(run.damaged)}",
+                highlight=False,
+                soft_wrap=True,
+            )
 
 
 SPARK = "▁▂▃▄▅▆▇█"
@@ -720,6 +800,7 @@ def runs_show(run_ref: RunArg, store: StoreOpt = None, as_json: JsonOpt = False)
         f"{run.status}, {run.steps_done:,}/{run.steps_planned:,} steps, seed {run.seed}",
         highlight=False,
     )
+    _warn_damaged([run])
     defaults = flatten(to_dict(RunConfig()))
     changed = {k: v for k, v in flatten(run.config).items() if defaults.get(k) != v}
     if changed:
@@ -768,6 +849,12 @@ def runs_delete(
     """Delete a run with its checkpoints, metrics and evaluations."""
     with user_errors(), _open_store(store) as st:
         run = st.get_run(run_ref)
+        from navrl.store import RunOwnedError
+        from navrl.store.store import owned_elsewhere
+
+        owned = owned_elsewhere(run, "delete")
+        if owned is not None:  # before asking; the delete checks again in its transaction
+            raise RunOwnedError(owned)
         if not yes:
             typer.confirm(
                 f"Delete run {run.id} ({run.name}) with its checkpoints, metrics and evaluations?", abort=True
@@ -906,12 +993,9 @@ def compare(
     """Runs side by side, groups across seeds: IQM with bootstrap CIs, mean ± SE, P(A better than B)."""
     from navrl.compare import compare as compare_runs
     from navrl.compare import plot as plot_comparison
-    from navrl.outputs import check_output, store_files
 
     with user_errors(), _open_store(store) as st:
-        protect = store_files(st.url)
-        if plot is not None:
-            check_output(plot, protect=protect)  # before the work, not after
+        protect = guard_outputs({"--plot": plot}, store=st.url, suffix=".png")  # before the work, not after
         result = compare_runs(
             st, run_refs or [], where=where or [], group_by=group_by or [], metric=metric, source=source
         )
@@ -960,6 +1044,8 @@ def export_checkpoint_cmd(
     """Write a checkpoint's policy (env observation → v m/s, ω rad/s) and a JSON sidecar, parity-checked."""
     from navrl.export import export_checkpoint
 
+    with user_errors():
+        guard_outputs({"-o": output}, store=store)
     with user_errors(), _open_store(store) as st:
         result = export_checkpoint(st, run_ref, which=checkpoint, fmt=fmt, output=output)
     meta = result.sidecar
@@ -1000,7 +1086,9 @@ def render_cmd(
         str,  # not Path: it would drop a trailing '/', which outputs.check_output refuses
         typer.Option("-o", "--output", metavar="FILE.png", help="The PNG file to write.", show_default=False),
     ],
-    episodes: Annotated[int, typer.Option(min=1, help="Episodes to draw (of a recording: its first N).")] = 9,
+    episodes: Annotated[
+        int, typer.Option(min=1, max=MAX_PANELS, help="Episodes to draw (of a recording: its first N).")
+    ] = 9,
     checkpoint: Annotated[
         str | None, typer.Option(help="RUN only: best, last, or a step number [default: best].")
     ] = None,
@@ -1019,19 +1107,14 @@ def render_cmd(
     worlds that re-draw obstacles every episode (boxes) get one panel per episode.
     """
     with user_errors():
+        protect = guard_outputs({"-o": output}, inputs=(target, world), store=store, suffix=".png")
         if target.lower().endswith(".mcap"):
-            from navrl.outputs import store_files
             from navrl.sim.render import render_recording
-            from navrl.store import resolve_store_url
 
             run_only = (("--checkpoint", checkpoint), ("--world", world), ("--seed", seed))
             given = [name for name, value in run_only if value is not None]
             if given:
                 raise NavrlError(f"{', '.join(given)}: for a run, not for a recording")
-            try:  # -o must not hit the store either (the recording itself is protected too)
-                protect = store_files(resolve_store_url(store))
-            except NavrlError:  # a bad $NAVRL_STORE does not matter to a recording
-                protect = []
             summary = render_recording(target, output, episodes=episodes, protect=protect)
         else:
             from navrl.evaluate import render_checkpoint

@@ -9,6 +9,7 @@ value raises :class:`~navrl.errors.ConfigError` naming the field.
 from __future__ import annotations
 
 import ast
+import copy
 import dataclasses
 import difflib
 import functools
@@ -160,11 +161,19 @@ def _coerce(value: Any, tp: Any, path: str) -> Any:
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{path}: expected an integer, got {value!r}")
+        if not -(2**63) <= value < 2**63:  # what a 64-bit integer column (and numpy) holds
+            raise ConfigError(f"{path}: {value:.3g} is too large (at most {2**63 - 1:,})")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{path}: expected a number, got {value!r}")
-        return float(value)
+        try:
+            number = float(value)
+        except OverflowError:  # an integer too large for a float (10**400)
+            number = math.inf
+        if not math.isfinite(number):
+            raise ConfigError(f"{path}: expected a finite number, got {value!r}")
+        return number
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"{path}: expected a string, got {value!r}")
@@ -181,6 +190,15 @@ def from_dict(cls: type[C], data: Mapping[str, Any], *, prefix: str = "") -> C:
         if key not in names:
             raise _unknown_key(key, names, prefix)
         kwargs[key] = _coerce(value, hints[key], f"{prefix}{key}")
+    required = [
+        f.name
+        for f in dataclasses.fields(cls)  # type: ignore[arg-type]
+        if f.default is dataclasses.MISSING
+        and f.default_factory is dataclasses.MISSING
+        and f.name not in kwargs
+    ]
+    if required:
+        raise ConfigError(f"{prefix}{required[0]}: required, but not given")
     try:
         return cls(**kwargs)
     except ConfigError as exc:
@@ -208,29 +226,35 @@ def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
     return pairs
 
 
-def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
-    """Set ``data[a][b][c] = value`` for ``a.b.c``; unknown keys raise with a suggestion."""
+def _set_dotted(data: dict[str, Any], dotted: str, value: Any, prefix: str = "") -> None:
+    """Set ``data[a][b][c] = value`` for ``a.b.c``; unknown keys raise with a suggestion.
+
+    A table value (``dqn={lr=0.1}``) merges into the table it replaces: the keys it names
+    change, the others keep the values they had (the run defaults, a config file's)."""
     node, parts = data, dotted.split(".")
     for depth, part in enumerate(parts):
-        where = ".".join(parts[:depth]) + ("." if depth else "")
+        where = prefix + ".".join(parts[:depth]) + ("." if depth else "")
         if not isinstance(node, dict) or part not in node:
             raise _unknown_key(part, node if isinstance(node, dict) else (), where)
-        if depth == len(parts) - 1:
-            node[part] = value
-        else:
+        if depth < len(parts) - 1:
             node = node[part]
+        elif isinstance(value, Mapping) and isinstance(node[part], dict):
+            _deep_update(node[part], copy.deepcopy(dict(value)))
+        else:
+            node[part] = value
 
 
-def apply_overrides(cfg: C, overrides: Mapping[str, Any] | Iterable[str]) -> C:
+def apply_overrides(cfg: C, overrides: Mapping[str, Any] | Iterable[str], *, prefix: str = "") -> C:
     """A copy of ``cfg`` with dotted-key overrides applied and validated.
 
-    ``overrides`` is a mapping ``{"lidar.n_beams": 24}`` or ``key=value`` strings.
+    ``overrides`` is a mapping ``{"lidar.n_beams": 24}`` or ``key=value`` strings; ``prefix``
+    (``"sim."``) is where ``cfg`` sits in a run's config, for the keys that errors name.
     """
     pairs = overrides if isinstance(overrides, Mapping) else parse_overrides(overrides)
     data = to_dict(cfg)
     for dotted, value in pairs.items():
-        _set_dotted(data, dotted, value)
-    return from_dict(type(cfg), data)
+        _set_dotted(data, dotted, value, prefix)
+    return from_dict(type(cfg), data, prefix=prefix)
 
 
 # ---------------------------------------------------------------------------------------
@@ -786,12 +810,20 @@ class TrainConfig:
             self.eval_episodes <= 1000, "eval_episodes", f"must be at most 1,000, got {self.eval_episodes}"
         )
         require(self.keep_checkpoints >= 1, "keep_checkpoints", f"must be >= 1, got {self.keep_checkpoints}")
+        require(self.envs <= MAX_ENVS, "envs", f"must be at most {MAX_ENVS:,} robots, got {self.envs:,}")
+        require(
+            self.torch_threads <= 1024, "torch_threads", f"must be at most 1,024, got {self.torch_threads:,}"
+        )
         require(
             self.stop_at_success is None or 0 < self.stop_at_success <= 1,
             "stop_at_success",
             f"must be in (0, 1] or none, got {self.stop_at_success}",
         )
         require(self.stop_window >= 1, "stop_window", f"must be >= 1, got {self.stop_window}")
+
+
+MAX_ENVS = 1024
+"""Most robots one run trains side by side (each has its own tile of the pybullet world)."""
 
 
 def _nav_dqn() -> DQNConfig:
@@ -859,18 +891,32 @@ def _deep_update(base: dict[str, Any], overlay: Mapping[str, Any]) -> dict[str, 
 
 
 def load_config_file(path: str) -> dict[str, Any]:
-    """The settings in a TOML config file (nested tables, e.g. ``[sim.lidar]``)."""
+    """The settings in a config file: TOML (nested tables, e.g. ``[sim.lidar]``), or JSON
+    (one object of objects) when the name ends in ``.json``."""
+    import json
     from pathlib import Path
 
     from navrl.errors import NavrlError
 
     p = Path(path)
+    if p.is_dir():
+        raise NavrlError(f"config file '{p}' is a directory; give a .toml or .json file")
     if not p.is_file():
         raise NavrlError(f"config file '{p}' does not exist")
+    as_json = p.suffix.lower() == ".json"
     try:
-        return tomllib.loads(p.read_text())
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        text = p.read_text()
+        data = json.loads(text) if as_json else tomllib.loads(text)
+    except (OSError, UnicodeDecodeError) as exc:
         raise NavrlError(f"cannot read config file '{p}': {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise NavrlError(f"config file '{p}' is not valid JSON: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        hint = " (a JSON file must be named *.json)" if text.lstrip().startswith("{") else ""
+        raise NavrlError(f"config file '{p}' is not valid TOML: {exc}{hint}") from None
+    if not isinstance(data, dict):
+        raise NavrlError(f"config file '{p}' must hold a table of settings, not {type(data).__name__}")
+    return data
 
 
 def build_run_config(

@@ -343,11 +343,11 @@ def load_checkpoint_policy(
     """Rebuild a stored checkpoint's policy. ``which`` is ``best``, ``last`` or a step;
     ``world`` evaluates in another world than the run's (transfer); ``stochastic`` keeps the
     exploration the run had at that step."""
-    from navrl.checkpoints import load_policy, policy_checkpoint
-    from navrl.config import RunConfig, apply_overrides, from_dict
+    from navrl.checkpoints import load_policy, policy_checkpoint, run_config
+    from navrl.config import apply_overrides
 
     run, checkpoint = policy_checkpoint(store, run_ref, which)
-    cfg = from_dict(RunConfig, run.config)
+    cfg = run_config(run)
     if world is not None:
         cfg = apply_overrides(cfg, {"sim.world": world})
     probe = NavSim(cfg.sim, 1)
@@ -389,6 +389,7 @@ def evaluate_checkpoint(
 
     loaded = load_checkpoint_policy(store, run_ref, which=which, world=world, stochastic=stochastic)
     run, checkpoint, cfg = loaded.run, loaded.checkpoint, loaded.config
+    store.check_writable(run.id)  # before the episodes, not after them
     recording = None
     if record is not None:
         recording = McapRecording(

@@ -47,7 +47,7 @@ from gymnasium.utils import seeding
 from torch import nn
 
 from navrl import __version__
-from navrl.checkpoints import Learner, load_policy, policy_checkpoint
+from navrl.checkpoints import Learner, load_policy, policy_checkpoint, run_config
 from navrl.config import NetworkConfig, RunConfig, from_dict, to_dict
 from navrl.errors import NavrlError
 from navrl.learners import DQN
@@ -612,7 +612,7 @@ def export_checkpoint(
     run, checkpoint = policy_checkpoint(store, run_ref, which)
     given = output if output is not None else default_output(run.name, checkpoint.step, fmt)
     path, meta_path = Path(given), sidecar_path(given)
-    cfg = from_dict(RunConfig, run.config)
+    cfg = run_config(run)
 
     try:
         with (

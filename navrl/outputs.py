@@ -4,7 +4,8 @@ written beside the target under a temporary name, renamed into place only when c
 * :func:`check_output` refuses, in one line, what must not be written: a name ending in ``/``,
   a missing or unwritable folder, a directory, anything that is not a regular file (a device
   such as ``/dev/null``, a FIFO, a socket), a read-only file, and the files the command itself
-  uses (``protect``: the run store, the input recording). A symbolic link is followed: the
+  uses (``protect``: the run store, the input recording), and any SQLite database or its
+  companion files (no output is ever one: it would be a store). A symbolic link is followed: the
   file it points to is written and the link stays a link (as ``>`` in a shell does).
 * :func:`atomic_output` / :func:`atomic_outputs` reserve the temporary file(s)
   (``.NAME.navrl-XXXXXXXX.part``, so a stale one is recognisable) and rename them onto their
@@ -95,7 +96,37 @@ def check_output(path: PathLike, *, protect: Iterable[PathLike] = ()) -> Path:
         if _same_file(target, used):
             also = "" if os.fspath(used) == text else f" ({os.fspath(used)})"
             raise cannot_write(shown, f"the command uses that file itself{also}; choose another name")
+    database = (
+        _sqlite_database(target) if mode is not None or target.name.endswith(SQLITE_COMPANIONS) else None
+    )
+    if database is not None:
+        what = (
+            "a SQLite database"
+            if database == target
+            else f"a companion file of the SQLite database {database}"
+        )
+        raise cannot_write(shown, f"it is {what} (a navrl store?); choose another name")
     return target
+
+
+SQLITE_MAGIC = b"SQLite format 3\x00"
+
+
+def _sqlite_database(target: Path) -> Path | None:
+    """The SQLite database that ``target`` is, or is a -wal/-shm/-journal file of; else None.
+    No output navrl writes is ever a database, so replacing one is always a mistake."""
+    candidates = [target]
+    for suffix in SQLITE_COMPANIONS:
+        if target.name.endswith(suffix) and len(target.name) > len(suffix):
+            candidates.append(target.with_name(target.name[: -len(suffix)]))
+    for candidate in candidates:
+        try:
+            with open(candidate, "rb") as f:
+                if f.read(len(SQLITE_MAGIC)) == SQLITE_MAGIC:
+                    return candidate
+        except OSError:  # missing, unreadable: not a database we can tell
+            continue
+    return None
 
 
 def _folder_shown(text: str, target: Path) -> str:

@@ -11,7 +11,6 @@ process-wide generators. Only wall-clock metrics (``time/*``) differ between run
 from __future__ import annotations
 
 import math
-import os
 import signal
 import time
 from collections.abc import Callable, Iterator
@@ -22,15 +21,24 @@ from typing import Any
 import numpy as np
 import torch
 
-from navrl.checkpoints import Learner, decode, encode, make_learner, policy_weights, to_arrays, to_tensors
-from navrl.config import RunConfig, from_dict
+from navrl.checkpoints import (
+    Learner,
+    decode,
+    encode,
+    make_learner,
+    policy_weights,
+    run_config,
+    to_arrays,
+    to_tensors,
+)
 from navrl.errors import NavrlError
 from navrl.evaluate import EvalResult, Evaluator, train_seed, validation_seed
 from navrl.learners.mirror import Mirror
 from navrl.learners.state import global_rng_state, set_global_rng_state
 from navrl.sim.env import VecNavEnv
 from navrl.sim.robot import mirror_symmetry
-from navrl.store import Checkpoint, Run, Store
+from navrl.store import LEASE_RENEW_S, Checkpoint, Run, RunOwnedError, Store
+from navrl.store.store import owned_elsewhere
 
 INTERRUPTED_EXIT_CODE = 130
 """Exit code of a run stopped by Ctrl-C or SIGTERM (128 + SIGINT), as shells expect."""
@@ -41,9 +49,7 @@ def greedy_policy(learner: Learner) -> Callable[[np.ndarray], np.ndarray]:
     return lambda obs: learner.act(obs, explore=False)
 
 
-def config_of(run: Run) -> RunConfig:
-    return from_dict(RunConfig, run.config)
-
+config_of = run_config
 
 # -- the loop's own state -----------------------------------------------------------------
 
@@ -62,6 +68,9 @@ class Window:
     def add_diagnostics(self, diag: dict[str, float]) -> None:
         if not diag:
             return
+        bad = next((key for key, value in diag.items() if not math.isfinite(value)), None)
+        if bad is not None:
+            raise Diverged(bad, diag[bad])
         self.updates += 1
         for key, value in diag.items():
             self.diagnostics[key] = self.diagnostics.get(key, 0.0) + value
@@ -87,6 +96,14 @@ class Window:
             "updates": self.updates,
             "diagnostics": dict(self.diagnostics),
         }
+
+
+class Diverged(Exception):
+    """A learner diagnostic (loss, Q-values, |TD error|) became NaN or infinite."""
+
+    def __init__(self, key: str, value: float) -> None:
+        super().__init__(f"learner/{key} became {value}")
+        self.key, self.value = key, value
 
 
 @dataclass
@@ -230,6 +247,8 @@ class Trainer:
         self.loop = LoopState()
         self.obs = np.zeros(0)
         self._logger = store.metric_logger(run.id, flush_every=5000)
+        self._saved_step = -1
+        """The step of the last checkpoint this trainer saved."""
 
     # -- state --------------------------------------------------------------------------
 
@@ -250,6 +269,7 @@ class Trainer:
         self.obs = self.env.load_state(to_arrays(state["env"]))
         self.loop = LoopState.from_state(to_arrays(state["loop"]))
         set_global_rng_state(state["rng"])
+        self._saved_step = checkpoint.step
 
     def start_fresh(self) -> None:
         cfg = self.cfg.train
@@ -335,6 +355,7 @@ class Trainer:
             weights=policy_weights(self.learner),
             keep_periodic=self.cfg.train.keep_checkpoints,
         )
+        self._saved_step = self.loop.step
         self.store.update_run(self.run.id, steps_done=self.loop.step)
 
     # -- the loop ---------------------------------------------------------------------------
@@ -349,11 +370,13 @@ class Trainer:
         last_progress = 0.0
         result: EvalResult | None = None
         stopped_early = False
-        self.store.update_status(self.run.id, "running")
+        self.run = self.store.update_status(self.run.id, "running")
+        last_beat = started
         try:
             while loop.step < total:
                 if stop:
-                    self._checkpoint()
+                    if self._saved_step != loop.step:  # not just saved (Ctrl-C during a checkpoint)
+                        self._checkpoint()
                     self.store.update_status(self.run.id, "interrupted", steps_done=loop.step)
                     return TrainResult(
                         self.run.id, "interrupted", loop.step, None, time.perf_counter() - started
@@ -370,9 +393,12 @@ class Trainer:
                         stopped_early = True
                         break
                 if loop.step >= loop.next_checkpoint:
+                    loop.next_checkpoint += cfg.checkpoint_every  # before: the checkpoint holds it
                     self._checkpoint()
-                    loop.next_checkpoint += cfg.checkpoint_every
                 now = time.perf_counter()
+                if now - last_beat > LEASE_RENEW_S:
+                    self.store.heartbeat(self.run.id)  # raises if another process took the run
+                    last_beat = now
                 if self.on_progress and now - last_progress > 0.25:
                     last_progress = now
                     self.on_progress(self._progress(total, (started, first_step)))
@@ -384,6 +410,9 @@ class Trainer:
             if stopped_early:  # the plan is met: the policy is validated
                 self.store.update_run(self.run.id, steps_planned=loop.step)
             self.store.update_status(self.run.id, "finished", steps_done=loop.step)
+        except Diverged as exc:
+            self._logger.flush()
+            raise self._diverged(exc) from None
         except BaseException:
             self._logger.flush()
             raise
@@ -391,6 +420,24 @@ class Trainer:
             self.on_progress(self._progress(loop.step, (started, first_step)))
         wall_s = time.perf_counter() - started
         return TrainResult(self.run.id, "finished", loop.step, result, wall_s, stopped_early=stopped_early)
+
+    def _diverged(self, exc: Diverged) -> NavrlError:
+        """Mark the run failed with a note saying why; the error to show."""
+        step, run = self.loop.step, self.run
+        note = f"diverged at step {step:,}: {exc}"
+        latest = self.store.latest_checkpoint(run.id)
+        self.store.update_run(run.id, notes=f"{run.notes}\n{note}" if run.notes else note)
+        self.store.update_status(run.id, "failed")
+        lr = "dqn.lr" if self.cfg.algo == "dqn" else "td3.actor_lr / td3.critic_lr"
+        kept = (
+            "no checkpoint was saved"
+            if latest is None
+            else f"checkpoints up to step {latest.step:,} are kept"
+        )
+        return NavrlError(
+            f"run {run.id} ({run.name}) stopped at step {step:,}: {exc} — the learner diverged "
+            f"(a lower {lr} usually helps); the run is marked failed, {kept}"
+        )
 
     def validated(self) -> bool:
         """The stopping rule: the validation success pooled over the last ``train.stop_window``
@@ -411,44 +458,53 @@ class Trainer:
         self.evaluator.close()
 
 
-def owner_alive(run: Run) -> bool:
-    """True when the process recorded as training ``run`` still runs on this host."""
-    import socket
+def prepare(store: Store, run: Run, *, resume: bool, steps: int | None = None) -> Trainer:
+    """A Trainer positioned where ``run`` should continue, holding the run's lease.
 
-    if run.pid is None or run.host != socket.gethostname():
-        return False
-    try:
-        os.kill(run.pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # it exists, owned by someone else
-        return True
-    return run.pid != os.getpid()
-
-
-def prepare(store: Store, run: Run, *, resume: bool) -> Trainer:
-    """A Trainer positioned where ``run`` should continue; refuses runs that cannot train."""
-    if run.status == "running" and owner_alive(run):
-        raise NavrlError(
-            f"run {run.id} ({run.name}) is being trained by process {run.pid} on {run.host}; "
-            "stop it first (Ctrl-C), or wait"
-        )
-    if run.status == "finished" and run.steps_done >= run.steps_planned:
-        raise NavrlError(
-            f"run {run.id} ({run.name}) finished at {run.steps_done:,} steps; "
-            f"pass --steps N (more than {run.steps_done:,}) to train it further"
-        )
-    checkpoint = store.latest_checkpoint(run.id)
+    ``steps`` extends the plan (``navrl resume --steps``). The run is claimed first (its
+    status becomes `running` in the transaction that checks no live process owns it); if
+    the checkpoint cannot be loaded the claim is given back and nothing else was changed —
+    the plan, the metrics and the checkpoints stay as they were.
+    """
+    planned = run.steps_planned if steps is None else steps
+    owned = owned_elsewhere(run, "resume" if resume else "train")
+    if owned is not None:  # checked again, atomically, when the run is claimed below
+        raise RunOwnedError(owned)
+    if steps is not None and steps <= run.steps_done:
+        raise NavrlError(f"run {run.id} ({run.name}) has done {run.steps_done:,} steps; --steps must be more")
+    if run.damaged:
+        raise NavrlError(f"run {run.id} ({run.name}) cannot train: {run.damaged}")
     if not resume and run.status != "created":
+        more = " --steps N` to train it further" if run.status == "finished" else "`"
         raise NavrlError(
-            f"run {run.id} ({run.name}) has already trained ({run.status}); use `navrl resume {run.id}`"
+            f"run {run.id} ({run.name}) has already trained ({run.status}); use `navrl resume {run.id}{more}"
         )
-    trainer = Trainer(store, run)
-    if checkpoint is None:
-        if run.steps_done:
-            store.rewind(run.id, 0)
-        trainer.start_fresh()
-    else:
-        store.rewind(run.id, checkpoint.step)
-        trainer.load(checkpoint)
+    if resume and run.status == "created":
+        raise NavrlError(f"run {run.id} ({run.name}) has not started; train it with `navrl train {run.id}`")
+    if run.status == "finished" and run.steps_done >= planned:
+        raise NavrlError(
+            f"run {run.id} ({run.name}) finished at {run.steps_done:,} steps; to train it further: "
+            f"`navrl resume {run.id} --steps N` with N more than {run.steps_done:,}"
+        )
+    previous = run.status
+    run = store.update_status(run.id, "running")  # the lease; refused while another process owns it
+    try:
+        checkpoint = store.latest_checkpoint(run.id)
+        trainer = Trainer(store, run)
+        try:
+            if checkpoint is None:
+                trainer.start_fresh()
+            else:
+                trainer.load(checkpoint)
+        except BaseException:
+            trainer.close()
+            raise
+    except BaseException:
+        # Give the run back as it was (a killed owner's run is what it is: interrupted).
+        store.update_status(run.id, "interrupted" if previous == "running" else previous)
+        raise
+    if steps is not None:
+        run = store.update_run(run.id, steps_planned=steps)
+    # Forget what was recorded after the checkpoint (a crash may have flushed metrics past it).
+    trainer.run = store.rewind(run.id, 0 if checkpoint is None else checkpoint.step)
     return trainer

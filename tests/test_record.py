@@ -346,7 +346,7 @@ def test_an_unwritable_record_path_fails_first_and_stores_nothing(
     ("make", "message"),
     [
         (None, "does not exist"),
-        (b"definitely not an mcap file", "cannot read"),
+        (b"definitely not an mcap file", "not a navrl MCAP recording"),
         (b"\x89MCAP0\r\n" + b"\x00" * 40, "cannot read"),
     ],
 )
@@ -496,7 +496,9 @@ def test_a_tall_world_keeps_its_title_inside_the_figure() -> None:
     from navrl.sim.render import trajectories_figure
     from navrl.sim.worlds import get_world
 
-    tall = dataclasses.replace(get_world("corridor"), size_m=(2.4, 10.0))  # as a world file could be
+    tall = dataclasses.replace(
+        get_world("corridor"), size_m=(2.4, 10.0), boxes=()
+    )  # as a world file could be
     fig = trajectories_figure(tall, _synthetic_traces(1), goal_radius_m=0.3, title=TITLE)
     try:
         _assert_inside_and_clear(fig, [fig.axes[0].title])

@@ -698,6 +698,8 @@ def test_a_locked_store_is_retried_with_backoff_then_refused(db_path, monkeypatc
 # Schema versions
 # ---------------------------------------------------------------------------------------
 
+NEXT = f"{int(SCHEMA_REVISION) + 1:04d}"
+"""The revision a future navrl would add."""
 FUTURE_REVISIONS = {
     "adds-a-column": """
         def upgrade():
@@ -715,18 +717,19 @@ FUTURE_REVISIONS = {
 
 @pytest.fixture
 def future_navrl(tmp_path, monkeypatch):
-    """Make this process a navrl whose schema has one more revision, 0002, of the given kind."""
+    """Make this process a navrl whose schema has one more revision (NEXT) of the given kind."""
 
     def install(kind: str) -> None:
         migrations = tmp_path / "future_migrations"
         shutil.copytree(store_module.MIGRATIONS_DIR, migrations, ignore=shutil.ignore_patterns("__pycache__"))
         header = (
-            'import sqlalchemy as sa\nfrom alembic import op\n\nrevision = "0002"\ndown_revision = "0001"\n'
+            "import sqlalchemy as sa\nfrom alembic import op\n\n"
+            f'revision = "{NEXT}"\ndown_revision = "{SCHEMA_REVISION}"\n'
         )
         body = textwrap.dedent(FUTURE_REVISIONS[kind])
-        (migrations / "versions" / "0002_future.py").write_text(header + body)
+        (migrations / "versions" / f"{NEXT}_future.py").write_text(header + body)
         monkeypatch.setattr(store_module, "MIGRATIONS_DIR", migrations)
-        monkeypatch.setattr(store_module, "SCHEMA_REVISION", "0002")
+        monkeypatch.setattr(store_module, "SCHEMA_REVISION", NEXT)
 
     return install
 
@@ -743,13 +746,16 @@ def test_older_store_is_refused_until_upgraded(db_path, future_navrl):
     with pytest.raises(SchemaVersionError) as caught:
         Store.open(str(db_path))
     message = str(caught.value)
-    assert "schema 0001, this navrl needs 0002" in message and "run `navrl db upgrade --store" in message
+    assert (
+        f"schema {SCHEMA_REVISION}, this navrl needs {NEXT}" in message
+        and "run `navrl db upgrade --store" in message
+    )
     current = CliRunner().invoke(app, ["db", "current", "--store", str(db_path)])
     assert current.exit_code == 0 and "navrl db upgrade" in current.stdout
     result = CliRunner().invoke(app, ["db", "upgrade", "--store", str(db_path)])
     assert result.exit_code == 0, result.output
-    assert "upgraded schema 0001 → 0002" in result.stdout
-    assert rows_of(db_path, "SELECT version_num FROM alembic_version") == [("0002",)]
+    assert f"upgraded schema {SCHEMA_REVISION} → {NEXT}" in result.stdout
+    assert rows_of(db_path, "SELECT version_num FROM alembic_version") == [(NEXT,)]
     assert "priority" in [row[1] for row in rows_of(db_path, "PRAGMA table_info(runs)")]
     with Store.open(str(db_path)) as store:
         assert store.metric_history(run, "loss").steps == tuple(range(50))
@@ -765,7 +771,7 @@ def test_failed_migration_changes_nothing(db_path, future_navrl):
         SchemaVersionError, match=r"would leave \d+ broken references .*; nothing was changed"
     ):
         upgrade(str(db_path))
-    assert rows_of(db_path, "SELECT version_num FROM alembic_version") == [("0001",)]
+    assert rows_of(db_path, "SELECT version_num FROM alembic_version") == [(SCHEMA_REVISION,)]
     assert rows_of(db_path, "SELECT count(*) FROM runs") == [(1,)]
 
 

@@ -193,7 +193,7 @@ def test_stop_at_success_ends_a_validated_run_and_resumes_exactly(tmp_path: Path
         assert st.find_checkpoint(stopped.id, "last").kind == "final"
         assert st.get_run("never").steps_done == 3000
     code, out = cli("resume", "stops", "--store", db)
-    assert code == 1 and "pass --steps" in out
+    assert code == 1 and "`navrl resume 1 --steps N`" in out
     # The rule's window is part of the resumable state: a run split after one evaluation stops
     # where the straight one did.
     code, _ = cli("train", "--steps", "1000", "--name", "split", *common, *rule)
@@ -291,7 +291,7 @@ def test_finished_runs_and_runs_without_checkpoints_are_refused_clearly(tmp_path
     db = store_at(tmp_path)
     assert cli("train", "--steps", "1000", "--config", str(fast), "--store", db)[0] == 0
     code, out = cli("resume", "1", "--store", db)
-    assert code == 1 and "pass --steps" in out
+    assert code == 1 and "`navrl resume 1 --steps N`" in out
     code, out = cli("resume", "1", "--steps", "500", "--store", db)
     assert code == 1 and "--steps must be more" in out
     assert cli("create", "--store", db)[0] == 0

@@ -811,6 +811,10 @@ def _yaw_of(q: dict[str, float]) -> float:
     return 2.0 * math.atan2(float(q["z"]), float(q["w"]))
 
 
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+"""The 8 bytes every MCAP file starts (and ends) with."""
+
+
 def read_recording(path: str | Path, *, max_episodes: int | None = None) -> Recording:
     """Episodes back from a file written by :class:`McapRecording` (/scene, /tf, /navrl/step).
 
@@ -818,8 +822,19 @@ def read_recording(path: str | Path, *, max_episodes: int | None = None) -> Reco
     A missing file, or one that is not a navrl MCAP recording, raises NavrlError.
     """
     p = Path(path)
+    if p.is_dir():
+        raise NavrlError(f"recording '{p}' is a directory; give a .mcap file")
     if not p.is_file():
         raise NavrlError(f"recording '{p}' does not exist")
+    size = p.stat().st_size
+    try:
+        with p.open("rb") as f:
+            head = f.read(len(_MCAP_MAGIC))
+    except OSError as exc:
+        raise NavrlError(f"cannot read recording '{p}': {exc.strerror or exc}") from None
+    if head != _MCAP_MAGIC:
+        what = "is empty" if size == 0 else "does not start like an MCAP file"
+        raise NavrlError(f"recording '{p}' {what}: it is not a navrl MCAP recording")
     try:
         return _read(p, max_episodes)
     except NavrlError:

@@ -2,23 +2,40 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from navrl.sim.env import NavEnv
+from navrl.config import RunConfig, SimConfig, apply_overrides, parse_overrides
+from navrl.errors import ConfigError
+from navrl.sim.env import NavEnv, make_config
 from navrl.sim.task import OUTCOMES
+
+
+def rollout_config(*, world: str, action: str, overrides: Sequence[str] = ()) -> SimConfig:
+    """The simulator settings of a rollout. Keys may be written as in `navrl train --set`
+    (``sim.lidar.n_beams``) or bare (``lidar.n_beams``); errors name them in full."""
+    run_sections = {f.name for f in dataclasses.fields(RunConfig)} - {"sim"}
+    pairs = {}
+    for key, value in parse_overrides(overrides).items():
+        if key.split(".")[0] in run_sections:
+            raise ConfigError(
+                f"'{key}' is not a simulator setting: a random rollout has no learner or schedule "
+                "(give sim.* settings, see navrl config keys)"
+            )
+        pairs[key.removeprefix("sim.")] = value
+    cfg = make_config(world=world, action=action)
+    return apply_overrides(cfg, pairs, prefix="sim.") if pairs else cfg
 
 
 def random_rollout(
     *, world: str, action: str, episodes: int, seed: int, overrides: Sequence[str] = ()
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes (episode k seeded with seed + k) with random actions."""
-    # Keys may be written as in `navrl train --set` (sim.lidar.n_beams) or bare (lidar.n_beams).
-    bare = [item.removeprefix("sim.") for item in overrides]
-    env = NavEnv(world=world, action=action, overrides=bare)
+    env = NavEnv(rollout_config(world=world, action=action, overrides=overrides))
     rows, steps_total = [], 0
     start = time.perf_counter()
     try:

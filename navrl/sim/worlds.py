@@ -40,6 +40,9 @@ WALL_THICKNESS_M = 0.1
 """Thickness of the perimeter walls (m)."""
 GRID_RESOLUTION_M = 0.1
 """Cell size of the clearance grid used to sample free space (m)."""
+MAX_SIDE_M = 200.0
+"""Longest arena side (m): its clearance grid is 2,000 × 2,000 cells (32 MB); a 100 km side
+would need terabytes. Checked when a world is loaded, before anything is built or stored."""
 
 
 @dataclass(frozen=True)
@@ -110,6 +113,22 @@ class World:
 
     def __post_init__(self) -> None:
         require(min(self.size_m) > 0, "size_m", f"width and height must be > 0, got {self.size_m}")
+        require(
+            max(self.size_m) <= MAX_SIDE_M,
+            "size_m",
+            f"sides must be at most {MAX_SIDE_M:g} m (the clearance grid has a cell every "
+            f"{GRID_RESOLUTION_M:g} m), got {self.size_m[0]:g} × {self.size_m[1]:g}",
+        )
+        hx, hy = self.size_m[0] / 2, self.size_m[1] / 2
+        shapes = [("boxes", i, b.center_m) for i, b in enumerate(self.boxes)]
+        shapes += [("cylinders", i, c.center_m) for i, c in enumerate(self.cylinders)]
+        for kind, i, (x, y) in shapes:
+            require(
+                abs(x) <= hx and abs(y) <= hy,
+                f"{kind}[{i}].center_m",
+                f"({x:g}, {y:g}) is outside the {self.size_m[0]:g} × {self.size_m[1]:g} m arena "
+                f"(|x| <= {hx:g}, |y| <= {hy:g}; the arena is centred on the origin)",
+            )
 
     @property
     def walls(self) -> tuple[Box, ...]:

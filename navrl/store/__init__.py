@@ -7,6 +7,8 @@
 
 from navrl.store.store import (
     DEFAULT_STORE_PATH,
+    LEASE_RENEW_S,
+    LEASE_TIMEOUT_S,
     SCHEMA_REVISION,
     STORE_ENV,
     BlobInfo,
@@ -21,6 +23,7 @@ from navrl.store.store import (
     NotFoundError,
     Run,
     RunNotFoundError,
+    RunOwnedError,
     SchemaStatus,
     SchemaVersionError,
     Store,
@@ -37,6 +40,8 @@ from navrl.store.store import (
 
 __all__ = [
     "DEFAULT_STORE_PATH",
+    "LEASE_RENEW_S",
+    "LEASE_TIMEOUT_S",
     "SCHEMA_REVISION",
     "STORE_ENV",
     "BlobInfo",
@@ -51,6 +56,7 @@ __all__ = [
     "NotFoundError",
     "Run",
     "RunNotFoundError",
+    "RunOwnedError",
     "SchemaStatus",
     "SchemaVersionError",
     "Store",

@@ -76,12 +76,45 @@ class UTCDateTime(TypeDecorator[datetime]):
         return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
 
 
+class Unreadable:
+    """A stored JSON value that does not parse (a row damaged outside navrl); the raw text."""
+
+    __slots__ = ("text",)
+
+    def __init__(self, text: Any) -> None:
+        self.text = text
+
+    def __repr__(self) -> str:
+        return f"Unreadable({self.text!r:.60})"
+
+
+class StoredJSON(TypeDecorator[Any]):
+    """``sqlalchemy.JSON`` whose damaged values read back as :class:`Unreadable` instead of
+    failing the whole query: one bad row must not hide the others."""
+
+    impl = JSON
+    cache_ok = True
+
+    def result_processor(self, dialect: Dialect, coltype: Any) -> Any:
+        parse = self.impl_instance.result_processor(dialect, coltype)
+        if parse is None:  # the driver parses JSON itself (psycopg): nothing to guard
+            return None
+
+        def process(value: Any) -> Any:
+            try:
+                return parse(value)
+            except ValueError:  # json.JSONDecodeError, a bad UTF-8 sequence
+                return Unreadable(value)
+
+        return process
+
+
 class Base(DeclarativeBase):
     metadata = MetaData(naming_convention=NAMING_CONVENTION)
     type_annotation_map: ClassVar[dict[Any, Any]] = {
         datetime: UTCDateTime(),
-        dict[str, Any]: JSON(),
-        list[str]: JSON(),
+        dict[str, Any]: StoredJSON(),
+        list[str]: StoredJSON(),
     }
 
 
@@ -109,6 +142,8 @@ class Run(Base):
     """Host of the process that last owned the run (created it or set it running)."""
     pid: Mapped[int | None] = mapped_column(Integer)
     """Process id of that owner on ``host``; a `running` run whose owner is gone was killed."""
+    heartbeat_at: Mapped[datetime | None]
+    """When the owner last renewed its lease on a `running` run (see Store.update_status)."""
     tags: Mapped[list[str]]
     notes: Mapped[str] = mapped_column(Text)
 

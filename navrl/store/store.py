@@ -50,7 +50,7 @@ from navrl.store.models import (
 T = TypeVar("T")
 
 #: The schema revision this navrl reads and writes: the head of ``migrations/versions``.
-SCHEMA_REVISION = "0001"
+SCHEMA_REVISION = "0002"
 #: Where the Alembic environment and revisions live (shipped inside the package).
 MIGRATIONS_DIR = Path(__file__).with_name("migrations")
 
@@ -58,6 +58,13 @@ MIGRATIONS_DIR = Path(__file__).with_name("migrations")
 STORE_ENV = "NAVRL_STORE"
 #: The store when neither ``--store`` nor ``$NAVRL_STORE`` is given (in the working directory).
 DEFAULT_STORE_PATH = "navrl.db"
+
+#: The owner of a `running` run renews its lease (``Run.heartbeat_at``) at least this often...
+LEASE_RENEW_S = 30.0
+#: ...and a run whose lease has not been renewed for this long may be taken over: its owner
+#: is taken for gone (a host that lost power, a process stopped with Ctrl-Z). On the owner's
+#: own host a dead process id frees the run at once.
+LEASE_TIMEOUT_S = 300.0
 
 #: Connection execution option that marks a write transaction (BEGIN IMMEDIATE on SQLite).
 _WRITE = "navrl_write"
@@ -86,6 +93,10 @@ class StoreBusyError(StoreError):
 
 class StoreConflictError(StoreError):
     """The write contradicts what is stored: a taken name, a duplicate row, a bad status change."""
+
+
+class RunOwnedError(StoreConflictError):
+    """A live process trains the run (it holds the run's lease); only that owner may change it."""
 
 
 class StoreValueError(StoreError, ValueError):
@@ -189,6 +200,20 @@ class Run:
     """Process id of that owner; a `running` run whose owner is gone was killed."""
     tags: tuple[str, ...]
     notes: str
+    heartbeat_at: datetime | None = None
+    """When the owner of a `running` run last renewed its lease."""
+    damaged: str | None = None
+    """What of this run's row could not be read back (its config is then empty), else None."""
+
+    def owner_alive(self, *, timeout_s: float = LEASE_TIMEOUT_S) -> bool:
+        """Whether a live process holds this `running` run's lease (this process included)."""
+        return self.status == "running" and _lease_alive(
+            self.host, self.pid, self.heartbeat_at, _now(), timeout_s
+        )
+
+    def owner(self) -> str:
+        """The owner in words: ``process 123 on host-a``."""
+        return f"process {self.pid} on {self.host}"
 
 
 @dataclass(frozen=True)
@@ -276,7 +301,7 @@ class Evaluation:
     navrl_version: str
 
 
-SchemaState = Literal["current", "behind", "ahead", "empty", "missing"]
+SchemaState = Literal["current", "behind", "ahead", "unknown", "empty", "missing"]
 
 
 @dataclass(frozen=True)
@@ -288,7 +313,8 @@ class SchemaStatus:
     head: str
     state: SchemaState
     """current (matches), behind (needs `navrl db upgrade`), ahead (made by a newer navrl),
-    empty (no tables yet), missing (a SQLite file that does not exist yet)."""
+    unknown (a revision navrl never made), empty (no tables yet), missing (a SQLite file that
+    does not exist yet)."""
 
     def describe(self) -> str:
         where = display_url(self.url)
@@ -303,6 +329,11 @@ class SchemaStatus:
             return (
                 f"{where}: schema {self.revision} is newer than this navrl knows ({self.head}); "
                 "upgrade navrl to use this store"
+            )
+        if self.state == "unknown":
+            return (
+                f"{where}: schema {self.revision} is not one navrl ever made (this navrl's is "
+                f"{self.head}); its alembic_version table was changed by hand: repair it"
             )
         what = "no such file" if self.state == "missing" else "no navrl tables"
         return (
@@ -393,6 +424,17 @@ def _install_sqlite_hooks(engine: Engine, *, busy_timeout_s: float, foreign_keys
         connection.exec_driver_sql("BEGIN IMMEDIATE" if write else "BEGIN")
 
 
+#: The pip package of a database driver module, where the two names differ.
+_DRIVER_PACKAGES = {
+    "MySQLdb": "mysqlclient",
+    "pymysql": "PyMySQL",
+    "psycopg": "'psycopg[binary]'",
+    "psycopg2": "psycopg2-binary",
+    "cx_Oracle": "cx-Oracle",
+    "pyodbc": "pyodbc",
+}
+
+
 def _create_engine(url: str, *, busy_timeout_s: float, foreign_keys: bool = True) -> Engine:
     where = display_url(url)
     try:
@@ -403,9 +445,10 @@ def _create_engine(url: str, *, busy_timeout_s: float, foreign_keys: bool = True
             "use a SQLAlchemy URL such as sqlite:///navrl.db or postgresql://user@host/db"
         ) from None
     except ImportError as exc:
+        package = _DRIVER_PACKAGES.get((exc.name or "").split(".")[0], exc.name or "the driver")
         raise StoreOpenError(
             f"cannot open store {where}: its database driver is not installed ({exc}); "
-            f"install it into navrl's environment (pip install {exc.name or 'the driver'})"
+            f"install it into navrl's environment (pip install {package})"
         ) from None
     except ArgumentError as exc:
         raise StoreOpenError(f"cannot open store {where}: {exc}; check the URL") from None
@@ -457,8 +500,13 @@ def _open_error(exc: SQLAlchemyError, url: str) -> StoreOpenError:
         reason, hint = f"{path} is a directory", "give the path of a file"
     elif not path.parent.is_dir():
         reason, hint = f"directory {path.parent} does not exist", "create it first"
-    elif "not a database" in reason:
-        hint = "give the path of a navrl store or of a new file"
+    elif "not a database" in reason or "malformed" in reason:
+        size = path.stat().st_size if path.exists() else 0
+        if 0 < size < 100 or "malformed" in reason:  # shorter than a SQLite header, or broken inside
+            reason = f"{reason} ({path} is damaged: truncated or overwritten, {size:,} bytes)"
+            hint = "restore it from a backup"
+        else:
+            hint = "give the path of a navrl store or of a new file"
     else:
         hint = "check that the file and its directory are readable and writable"
     return StoreOpenError(
@@ -515,9 +563,10 @@ def _schema_status(connection: Connection, url: str) -> SchemaStatus:
     revision = revisions[0]
     if revision == SCHEMA_REVISION:
         return SchemaStatus(url, revision, SCHEMA_REVISION, "current")
-    return SchemaStatus(
-        url, revision, SCHEMA_REVISION, "behind" if revision in _known_revisions() else "ahead"
-    )
+    if revision in _known_revisions():
+        return SchemaStatus(url, revision, SCHEMA_REVISION, "behind")
+    newer = revision.isdigit() and SCHEMA_REVISION.isdigit() and int(revision) > int(SCHEMA_REVISION)
+    return SchemaStatus(url, revision, SCHEMA_REVISION, "ahead" if newer else "unknown")
 
 
 def schema_status(url: str | None = None, *, busy_timeout_s: float = 10.0) -> SchemaStatus:
@@ -560,7 +609,7 @@ def _migrate(engine: Engine, url: str) -> tuple[SchemaStatus, SchemaStatus]:
 
     with engine.execution_options(**{_WRITE: True}).connect() as connection, connection.begin():
         before = _schema_status(connection, url)  # under the lock: another process may have upgraded
-        if before.state == "ahead":
+        if before.state in ("ahead", "unknown"):
             raise SchemaVersionError(before.describe())
         if before.state != "current":
             command.upgrade(alembic_config(connection), SCHEMA_REVISION)
@@ -612,6 +661,56 @@ _NOUNS = (
 
 def _now() -> datetime:
     return datetime.now(UTC)
+
+
+def _lease_alive(
+    host: str, pid: int | None, heartbeat_at: datetime | None, now: datetime, timeout_s: float
+) -> bool:
+    """Whether the lease of the owner (host, pid), last renewed at ``heartbeat_at``, still holds.
+
+    A lease not renewed for ``timeout_s`` has lapsed. On this host the owner's process must
+    also exist (kill -9 frees a run at once); on another host the heartbeat is all there is."""
+    if heartbeat_at is not None and (now - heartbeat_at).total_seconds() >= timeout_s:
+        return False
+    if host != socket.gethostname():
+        return heartbeat_at is not None
+    if pid is None:
+        return False
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except (ProcessLookupError, OverflowError, ValueError):
+        return False
+    except PermissionError:  # it exists, owned by another user
+        return True
+    return True
+
+
+def _is_me(row: models.Run) -> bool:
+    return row.host == socket.gethostname() and row.pid == os.getpid()
+
+
+def owned_elsewhere(run: Run | models.Run, doing: str) -> str | None:
+    """Why ``doing`` must be refused to ``run`` — another live process trains it (the message
+    names that owner) — or None."""
+    if run.status != "running" or (run.host == socket.gethostname() and run.pid == os.getpid()):
+        return None
+    now = _now()
+    if not _lease_alive(run.host, run.pid, run.heartbeat_at, now, LEASE_TIMEOUT_S):
+        return None
+    beat = "" if run.heartbeat_at is None else f", alive {(now - run.heartbeat_at).total_seconds():.0f} s ago"
+    return (
+        f"run {run.id} ({run.name}) is being trained by process {run.pid} on {run.host}{beat}; "
+        f"cannot {doing} it: stop that process first (Ctrl-C), or wait for it to finish"
+    )
+
+
+def _check_owner(row: models.Run, doing: str) -> None:
+    """Refuse ``doing`` to a run that another live process trains (RunOwnedError)."""
+    message = owned_elsewhere(row, doing)
+    if message is not None:
+        raise RunOwnedError(message)
 
 
 def _as_int(value: Any, what: str, *, minimum: int | None = 0) -> int:
@@ -668,13 +767,19 @@ def _as_bytes(data: Any, what: str) -> bytes:
 
 
 def _run_dc(row: models.Run) -> Run:
+    config, tags, damaged = row.config, row.tags, None
+    if isinstance(config, models.Unreadable) or not isinstance(config, dict):
+        config, damaged = {}, "its stored config is not valid JSON (the row was damaged outside navrl)"
+    if isinstance(tags, models.Unreadable) or not isinstance(tags, list):
+        tags = []
+        damaged = damaged or "its stored tags are not valid JSON (the row was damaged outside navrl)"
     return Run(
         id=row.id,
         name=row.name,
         algo=row.algo,
         world=row.world,
         status=row.status,  # type: ignore[arg-type]  # the CHECK constraint keeps it one of RunStatus
-        config=_decode_json(row.config),
+        config=_decode_json(config),
         seed=row.seed,
         steps_done=row.steps_done,
         steps_planned=row.steps_planned,
@@ -684,8 +789,10 @@ def _run_dc(row: models.Run) -> Run:
         navrl_version=row.navrl_version,
         host=row.host,
         pid=row.pid,
-        tags=tuple(row.tags),
+        tags=tuple(tags),
         notes=row.notes,
+        heartbeat_at=row.heartbeat_at,
+        damaged=damaged,
     )
 
 
@@ -860,15 +967,19 @@ class Store:
 
     # -- runs -------------------------------------------------------------------------------
 
-    def _run_row(self, session: Session, ref: RunRef) -> models.Run:
+    def _run_row(self, session: Session, ref: RunRef, *, lock: bool = False) -> models.Run:
+        """The row of ``ref``; ``lock`` holds it (SELECT ... FOR UPDATE on PostgreSQL; a SQLite
+        write transaction holds the whole database already) until the transaction ends."""
         row: models.Run | None
         if isinstance(ref, Run):
-            row = session.get(models.Run, ref.id)
+            row = session.get(models.Run, ref.id, with_for_update=lock)
         elif isinstance(ref, int | str) and not isinstance(ref, bool) and str(ref).strip().isdigit():
             run_id = int(ref)
-            row = session.get(models.Run, run_id) if run_id <= _MAX_ID else None  # beyond any id column
+            # beyond any id column: no run
+            row = session.get(models.Run, run_id, with_for_update=lock) if run_id <= _MAX_ID else None
         elif isinstance(ref, str):
-            row = session.scalar(select(models.Run).where(models.Run.name == ref.strip()))
+            query = select(models.Run).where(models.Run.name == ref.strip())
+            row = session.scalar(query.with_for_update() if lock else query)
         else:
             raise StoreValueError(f"a run is named by its id or name, got {ref!r}")
         if row is None:
@@ -1007,10 +1118,14 @@ class Store:
     def update_status(self, ref: RunRef, status: RunStatus, *, steps_done: int | None = None) -> Run:
         """Move a run to ``status``, checking the change is allowed.
 
-        ``running`` records this process as the owner (host, pid) and the start time (once);
-        ``finished`` and ``failed`` record the finish time. Allowed changes: created →
-        running/failed; running → running (a takeover)/interrupted/finished/failed;
-        interrupted → running/failed; finished and failed → running (a resume).
+        ``running`` takes the run's lease: this process becomes the owner (host, pid, a fresh
+        heartbeat) in the same transaction that checks no other live process holds it
+        (:class:`RunOwnedError` names that owner); a run whose owner is gone (a dead pid on
+        this host, a lease older than ``LEASE_TIMEOUT_S``) is taken over. Only the owner moves
+        a `running` run on. ``finished`` and ``failed`` record the finish time. Allowed
+        changes: created → running/failed; running → running/interrupted/finished/failed, or
+        back to created before its first step (a start that failed); interrupted →
+        running/failed; finished and failed → running (a resume).
         """
         _check_choice(status, RUN_STATUSES, "status")
         if steps_done is not None:
@@ -1018,23 +1133,70 @@ class Store:
         host, pid = socket.gethostname(), os.getpid()
 
         def work(session: Session) -> Run:
-            row = self._run_row(session, ref)
+            row = self._run_row(session, ref, lock=True)
             allowed = _TRANSITIONS[row.status]
+            if row.status == "running" and status == "created" and row.steps_done == 0:
+                allowed = allowed | {"created"}
             if status not in allowed:
                 raise StoreConflictError(
                     f"run {row.id} ({row.name}) is {row.status}; it cannot become {status} "
                     f"(from {row.status} it can become {', '.join(sorted(allowed))})"
                 )
+            _check_owner(row, "start" if status == "running" else f"mark {status}")
             now = _now()
             if status == "running":
                 row.started_at = row.started_at or now
                 row.finished_at = None
                 row.host, row.pid = host, pid
-            elif status in ("finished", "failed"):
+                row.heartbeat_at = now
+            else:
+                row.heartbeat_at = None
+            if status in ("finished", "failed"):
                 row.finished_at = now
+            elif status == "created":
+                row.started_at = None
             row.status = status
             if steps_done is not None:
                 row.steps_done = steps_done
+            return _run_dc(row)
+
+        return self._write(work)
+
+    def check_writable(self, ref: RunRef) -> None:
+        """Raise StoreError now if this store cannot be written (a read-only file or role), so
+        that a long computation is not thrown away at the end: rewrites ``ref``'s row with
+        itself in a transaction that is rolled back."""
+        run_id = self._run_id(ref)
+        try:
+            with (
+                self.engine.execution_options(**{_WRITE: True}).connect() as connection,
+                connection.begin() as transaction,
+            ):
+                connection.execute(
+                    sa.update(models.Run).where(models.Run.id == run_id).values(notes=models.Run.notes)
+                )
+                transaction.rollback()
+        except SQLAlchemyError as exc:
+            if isinstance(exc, DBAPIError) and _is_transient(exc):
+                return  # locked by a writer: writable, only busy (the write later waits its turn)
+            reason = str(exc.orig).strip() if isinstance(exc, DBAPIError) else str(exc)
+            raise StoreError(
+                f"store {display_url(self.url)} cannot be written ({reason}); nothing was done: "
+                "give a store this user may write"
+            ) from None
+
+    def heartbeat(self, ref: RunRef) -> Run:
+        """Renew this process's lease on a `running` run. Raises :class:`RunOwnedError` when
+        the run is no longer this process's (another took it over after the lease lapsed)."""
+
+        def work(session: Session) -> Run:
+            row = self._run_row(session, ref, lock=True)
+            if row.status != "running" or not _is_me(row):
+                raise RunOwnedError(
+                    f"run {row.id} ({row.name}) is no longer trained by this process: it is "
+                    f"{row.status}, last owned by process {row.pid} on {row.host}"
+                )
+            row.heartbeat_at = _now()
             return _run_dc(row)
 
         return self._write(work)
@@ -1061,7 +1223,8 @@ class Store:
             raise StoreValueError(f"notes must be a string, got {notes!r}")
 
         def work(session: Session) -> Run:
-            row = self._run_row(session, ref)
+            row = self._run_row(session, ref, lock=True)
+            _check_owner(row, "change")
             if name is not None:
                 self._check_name_free(session, name, run_id=row.id)
                 row.name = name
@@ -1081,7 +1244,8 @@ class Store:
         """Delete a run with its checkpoints, metrics and evaluations; returns what it was."""
 
         def work(session: Session) -> Run:
-            row = self._run_row(session, ref)
+            row = self._run_row(session, ref, lock=True)
+            _check_owner(row, "delete")
             gone = _run_dc(row)
             # The database cascades to every child table (ON DELETE CASCADE): one statement,
             # however many metric rows the run has.
@@ -1099,7 +1263,8 @@ class Store:
         step = _as_int(step, "step")
 
         def work(session: Session) -> Run:
-            row = self._run_row(session, ref)
+            row = self._run_row(session, ref, lock=True)
+            _check_owner(row, "rewind")
             for table, column in (
                 (models.Metric, models.Metric.step),
                 (models.Evaluation, models.Evaluation.step),
@@ -1302,7 +1467,9 @@ class Store:
                 step=row.step,
                 kind=row.kind,  # type: ignore[arg-type]  # the CHECK constraint keeps it a CheckpointKind
                 created_at=row.created_at,
-                eval_metrics=None if row.eval_metrics is None else _decode_json(row.eval_metrics),
+                eval_metrics=None
+                if not isinstance(row.eval_metrics, dict)
+                else _decode_json(row.eval_metrics),
                 state=infos.get(row.id, {}).get("state"),
                 weights=infos.get(row.id, {}).get("weights"),
             )
@@ -1527,7 +1694,7 @@ class Store:
             raise ChecksumError(
                 f"{what} is corrupt: its {part} has sha256 {digest[:12]}… ({len(data)} bytes), the store "
                 f"recorded {sha[:12]}… ({size} bytes) when it was saved. It will not be loaded; use another "
-                "checkpoint (--checkpoint STEP), or delete this run if none is intact"
+                f"checkpoint, or delete the run (`navrl runs delete {row.run_id}`) if none is intact"
             )
         return data
 
