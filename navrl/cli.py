@@ -355,26 +355,19 @@ def _open_store(url: str | None, *, create: bool = False):
     """The store; only the commands that make runs (``create``) bring a new SQLite file into being,
     so that a mistyped path or a command run in the wrong folder leaves no empty store behind.
     An in-memory database is refused: what a command stores there would vanish with it."""
-    from sqlalchemy.engine import make_url
-    from sqlalchemy.exc import ArgumentError
-
-    from navrl.outputs import store_files
     from navrl.store import Store, resolve_store_url
+    from navrl.store.urls import is_sqlite, sqlite_path
 
     resolved = resolve_store_url(url)
-    try:
-        sqlite = make_url(resolved).get_backend_name() == "sqlite"
-    except (ArgumentError, ValueError):  # Store.open reports a malformed URL
-        sqlite = False
-    files = store_files(resolved) if sqlite else []
-    if sqlite and not files:
+    path = sqlite_path(resolved)
+    if is_sqlite(resolved) and path is None:
         raise NavrlError(
             f"store {resolved} is an in-memory database: everything this command stores would vanish "
             "when it ends; give a file (--store runs.db) or a server URL"
         )
-    if not create and files and not files[0].exists():
+    if not create and path is not None and not path.exists():
         raise NavrlError(
-            f"no store at {files[0]}: `navrl train` creates one (or name another: --store, $NAVRL_STORE)"
+            f"no store at {path}: `navrl train` creates one (or name another: --store, $NAVRL_STORE)"
         )
     return Store.open(resolved)
 
@@ -850,7 +843,7 @@ def runs_delete(
     with user_errors(), _open_store(store) as st:
         run = st.get_run(run_ref)
         from navrl.store import RunOwnedError
-        from navrl.store.store import owned_elsewhere
+        from navrl.store.lease import owned_elsewhere
 
         owned = owned_elsewhere(run, "delete")
         if owned is not None:  # before asking; the delete checks again in its transaction

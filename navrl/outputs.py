@@ -24,14 +24,13 @@ import secrets
 import stat
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
-from urllib.parse import unquote, urlparse
 
 from navrl.errors import NavrlError
 
 TEMP_TAG = ".navrl-"
 TEMP_SUFFIX = ".part"
 """A temporary file is ``.<name>.navrl-<8 hex digits>.part`` beside its target."""
-SQLITE_COMPANIONS = ("-wal", "-shm", "-journal")
+SQLITE_COMPANIONS = ("-wal", "-shm", "-journal")  # as navrl.store.urls (which imports SQLAlchemy)
 
 _MAX_NAME = 200  # bytes of the target's name kept in a temporary name (file names stop at 255)
 _SPECIAL = (
@@ -145,24 +144,11 @@ def _same_file(target: Path, other: PathLike) -> bool:
 
 def store_files(url: str) -> list[Path]:
     """A SQLite store's database file and its -wal, -shm and -journal companions (whether they
-    exist or not); [] for an in-memory database or another kind of database."""
-    from sqlalchemy.engine import make_url
-    from sqlalchemy.exc import ArgumentError
+    exist or not); [] for an in-memory database or another kind of database
+    (:func:`navrl.store.urls.store_files`, the package's one parser of SQLite URLs)."""
+    from navrl.store.urls import store_files as files_of
 
-    try:
-        parsed = make_url(url)
-        backend = parsed.get_backend_name()
-    except (ArgumentError, ValueError):
-        return []
-    database = parsed.database or ""
-    if backend != "sqlite" or parsed.query.get("mode") == "memory":
-        return []
-    if database.startswith("file:"):  # a SQLite URI filename: sqlite:///file:path?uri=true
-        database = unquote(urlparse(database).path)
-    if database in ("", ":memory:"):
-        return []
-    db = Path(database)
-    return [db, *(db.with_name(db.name + suffix) for suffix in SQLITE_COMPANIONS)]
+    return files_of(url)
 
 
 # --- temporary files renamed into place ----------------------------------------------------

@@ -38,7 +38,7 @@ from navrl.learners.state import global_rng_state, set_global_rng_state
 from navrl.sim.env import VecNavEnv
 from navrl.sim.robot import mirror_symmetry
 from navrl.store import LEASE_RENEW_S, Checkpoint, Run, RunOwnedError, Store
-from navrl.store.store import owned_elsewhere
+from navrl.store.lease import owned_elsewhere
 
 INTERRUPTED_EXIT_CODE = 130
 """Exit code of a run stopped by Ctrl-C or SIGTERM (128 + SIGINT), as shells expect."""

@@ -42,6 +42,7 @@ from navrl.store import (
     schema_status,
     upgrade,
 )
+from navrl.store import schema as schema_module
 from navrl.store import store as store_module
 
 HERE = Path(__file__).resolve()
@@ -172,7 +173,7 @@ def test_in_memory_store_works():
 def test_schema_revision_constant_is_the_migration_head():
     from alembic.script import ScriptDirectory
 
-    assert ScriptDirectory.from_config(store_module.alembic_config()).get_current_head() == SCHEMA_REVISION
+    assert ScriptDirectory.from_config(schema_module.alembic_config()).get_current_head() == SCHEMA_REVISION
 
 
 def test_migrations_create_exactly_the_models(store):
@@ -190,7 +191,7 @@ def test_migrations_render_for_postgresql():
     """Nothing in the schema is SQLite-only: the migrations compile for PostgreSQL (offline)."""
     from alembic import command
 
-    config = store_module.alembic_config(url="postgresql://navrl@db.example/navrl")
+    config = schema_module.alembic_config(url="postgresql://navrl@db.example/navrl")
     config.output_buffer = io.StringIO()
     command.upgrade(config, "head", sql=True)
     sql = config.output_buffer.getvalue()
@@ -721,15 +722,15 @@ def future_navrl(tmp_path, monkeypatch):
 
     def install(kind: str) -> None:
         migrations = tmp_path / "future_migrations"
-        shutil.copytree(store_module.MIGRATIONS_DIR, migrations, ignore=shutil.ignore_patterns("__pycache__"))
+        shutil.copytree(schema_module.MIGRATIONS_DIR, migrations, ignore=shutil.ignore_patterns("__pycache__"))
         header = (
             "import sqlalchemy as sa\nfrom alembic import op\n\n"
             f'revision = "{NEXT}"\ndown_revision = "{SCHEMA_REVISION}"\n'
         )
         body = textwrap.dedent(FUTURE_REVISIONS[kind])
         (migrations / "versions" / f"{NEXT}_future.py").write_text(header + body)
-        monkeypatch.setattr(store_module, "MIGRATIONS_DIR", migrations)
-        monkeypatch.setattr(store_module, "SCHEMA_REVISION", NEXT)
+        monkeypatch.setattr(schema_module, "MIGRATIONS_DIR", migrations)
+        monkeypatch.setattr(schema_module, "SCHEMA_REVISION", NEXT)
 
     return install
 

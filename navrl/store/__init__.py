@@ -1,42 +1,43 @@
 """Persistence of runs, configs, checkpoints, metrics and evaluations (knows nothing of pybullet).
 
+Modules: ``store`` (the :class:`Store` facade and MetricLogger), ``records`` (the frozen
+records it returns), ``errors``, ``urls`` (where the store is; the one SQLite URL parser),
+``engine`` (connections and error translation), ``schema`` (Alembic versions), ``lease``
+(who owns a running run), ``values`` (argument checks, JSON with non-finite floats),
+``models`` (the ORM tables) and ``migrations/``.
+
 ``Store.open(url)`` opens a store; :func:`resolve_store_url` turns ``--store`` /
 ``$NAVRL_STORE`` / the default ``./navrl.db`` into a URL; :func:`upgrade` and
 :func:`schema_status` back ``navrl db upgrade`` and ``navrl db current``.
 """
 
-from navrl.store.store import (
-    DEFAULT_STORE_PATH,
-    LEASE_RENEW_S,
-    LEASE_TIMEOUT_S,
-    SCHEMA_REVISION,
-    STORE_ENV,
-    BlobInfo,
-    Checkpoint,
+from navrl.store.errors import (
     CheckpointNotFoundError,
     ChecksumError,
-    EpisodeResult,
-    Evaluation,
     EvaluationNotFoundError,
-    MetricLogger,
-    MetricSeries,
     NotFoundError,
-    Run,
     RunNotFoundError,
     RunOwnedError,
-    SchemaStatus,
     SchemaVersionError,
-    Store,
     StoreBusyError,
     StoreConflictError,
     StoreError,
     StoreOpenError,
     StoreValueError,
-    display_url,
-    resolve_store_url,
-    schema_status,
-    upgrade,
 )
+from navrl.store.lease import LEASE_RENEW_S, LEASE_TIMEOUT_S
+from navrl.store.records import (
+    BlobInfo,
+    Checkpoint,
+    EpisodeResult,
+    Evaluation,
+    MetricSeries,
+    Run,
+    SchemaStatus,
+)
+from navrl.store.schema import SCHEMA_REVISION, schema_status, upgrade
+from navrl.store.store import MetricLogger, Store
+from navrl.store.urls import DEFAULT_STORE_PATH, STORE_ENV, display_url, resolve_store_url
 
 __all__ = [
     "DEFAULT_STORE_PATH",

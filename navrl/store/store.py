@@ -15,620 +15,75 @@ from __future__ import annotations
 import difflib
 import hashlib
 import math
-import operator
 import os
 import random
-import re
 import secrets
 import socket
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager, suppress
-from dataclasses import dataclass
-from datetime import UTC, datetime
-from pathlib import Path
-from typing import Any, Literal, Self, TypeVar
+from typing import Any, Self, TypeVar
 
 import sqlalchemy as sa
-from sqlalchemy import delete, event, exists, func, insert, select
-from sqlalchemy.engine import Connection, Engine, make_url
-from sqlalchemy.exc import ArgumentError, DBAPIError, IntegrityError, NoSuchModuleError, SQLAlchemyError
+from sqlalchemy import delete, exists, func, insert, select
+from sqlalchemy.engine import Engine
+from sqlalchemy.exc import DBAPIError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
 from navrl import __version__
-from navrl.errors import NavrlError
 from navrl.store import models
+from navrl.store.engine import _WRITE, _create_engine, _is_transient, _open_error, _translate
+from navrl.store.errors import (
+    CheckpointNotFoundError,
+    ChecksumError,
+    EvaluationNotFoundError,
+    RunNotFoundError,
+    RunOwnedError,
+    SchemaVersionError,
+    StoreBusyError,
+    StoreConflictError,
+    StoreError,
+    StoreValueError,
+)
+from navrl.store.lease import _check_owner, _is_me, _now
 from navrl.store.models import (
     BLOB_PARTS,
     CHECKPOINT_KINDS,
     METRIC_KEY_LENGTH,
-    NAME_LENGTH,
     OUTCOMES,
     RUN_STATUSES,
 )
+from navrl.store.records import (
+    BlobInfo,
+    BlobPart,
+    Checkpoint,
+    CheckpointKind,
+    CheckpointRef,
+    EpisodeResult,
+    Evaluation,
+    MetricSeries,
+    Run,
+    RunRef,
+    RunStatus,
+)
+from navrl.store.schema import (
+    SCHEMA_REVISION,
+    _migrate,
+    _schema_status,
+)
+from navrl.store.urls import display_url, resolve_store_url
+from navrl.store.values import (
+    _as_bytes,
+    _as_finite,
+    _as_int,
+    _as_text,
+    _check_choice,
+    _check_name,
+    _decode_json,
+    _encode_json,
+)
 
 T = TypeVar("T")
-
-#: The schema revision this navrl reads and writes: the head of ``migrations/versions``.
-SCHEMA_REVISION = "0002"
-#: Where the Alembic environment and revisions live (shipped inside the package).
-MIGRATIONS_DIR = Path(__file__).with_name("migrations")
-
-#: Environment variable that names the store when ``--store`` is not given.
-STORE_ENV = "NAVRL_STORE"
-#: The store when neither ``--store`` nor ``$NAVRL_STORE`` is given (in the working directory).
-DEFAULT_STORE_PATH = "navrl.db"
-
-#: The owner of a `running` run renews its lease (``Run.heartbeat_at``) at least this often...
-LEASE_RENEW_S = 30.0
-#: ...and a run whose lease has not been renewed for this long may be taken over: its owner
-#: is taken for gone (a host that lost power, a process stopped with Ctrl-Z). On the owner's
-#: own host a dead process id frees the run at once.
-LEASE_TIMEOUT_S = 300.0
-
-#: Connection execution option that marks a write transaction (BEGIN IMMEDIATE on SQLite).
-_WRITE = "navrl_write"
-
-
-# ---------------------------------------------------------------------------------------
-# Errors
-# ---------------------------------------------------------------------------------------
-
-
-class StoreError(NavrlError):
-    """The store cannot be opened, read or written; the message says what to do."""
-
-
-class StoreOpenError(StoreError):
-    """The store URL is malformed, its driver is missing, or the database cannot be reached."""
-
-
-class SchemaVersionError(StoreError):
-    """The database holds another schema version than this navrl, or is not a navrl store."""
-
-
-class StoreBusyError(StoreError):
-    """Another process held the write lock for longer than the store was willing to wait."""
-
-
-class StoreConflictError(StoreError):
-    """The write contradicts what is stored: a taken name, a duplicate row, a bad status change."""
-
-
-class RunOwnedError(StoreConflictError):
-    """A live process trains the run (it holds the run's lease); only that owner may change it."""
-
-
-class StoreValueError(StoreError, ValueError):
-    """An argument the store cannot hold: an unknown status, a negative step, a non-number."""
-
-
-class NotFoundError(StoreError, LookupError):
-    """No stored row matches what was asked for."""
-
-
-class RunNotFoundError(NotFoundError):
-    """No run has this id or name."""
-
-
-class CheckpointNotFoundError(NotFoundError):
-    """The run has no checkpoint that matches, or the checkpoint lacks the requested part."""
-
-
-class EvaluationNotFoundError(NotFoundError):
-    """No evaluation has this id."""
-
-
-class ChecksumError(StoreError):
-    """A checkpoint's bytes do not match the sha256 recorded when it was saved."""
-
-
-# ---------------------------------------------------------------------------------------
-# Where the store is
-# ---------------------------------------------------------------------------------------
-
-
-def resolve_store_url(store: str | None = None) -> str:
-    """The store URL: ``store`` (``--store``), else ``$NAVRL_STORE``, else ``./navrl.db``.
-
-    A value with ``://`` is a SQLAlchemy URL and is kept as given; anything else is a
-    SQLite file path, made absolute (``:memory:`` is an in-memory database).
-    """
-    text = (store or os.environ.get(STORE_ENV) or DEFAULT_STORE_PATH).strip()
-    if "://" in text:
-        try:
-            make_url(text)
-        except (ArgumentError, ValueError):  # ValueError: a port that is not a number
-            raise StoreOpenError(
-                f"'{text}' is not a database URL; give one like sqlite:///path/to/navrl.db or "
-                "postgresql://user@host/dbname, or a plain file path"
-            ) from None
-        return text
-    if text == ":memory:":
-        return "sqlite://"
-    return f"sqlite:///{Path(text).expanduser().absolute()}"
-
-
-def display_url(url: str) -> str:
-    """``url`` with any password masked, for messages."""
-    try:
-        return make_url(url).render_as_string(hide_password=True)
-    except (ArgumentError, ValueError):
-        return url
-
-
-def _sqlite_file(url: str) -> Path | None:
-    """The database file of a SQLite URL; None for other backends and in-memory databases."""
-    parsed = make_url(url)
-    if parsed.get_backend_name() != "sqlite" or parsed.database in (None, "", ":memory:"):
-        return None
-    if parsed.query.get("mode") == "memory" or parsed.database.startswith("file:"):
-        return None
-    return Path(parsed.database)
-
-
-# ---------------------------------------------------------------------------------------
-# What callers get back
-# ---------------------------------------------------------------------------------------
-
-RunStatus = Literal["created", "running", "interrupted", "finished", "failed"]
-CheckpointKind = Literal["periodic", "best", "final"]
-BlobPart = Literal["state", "weights"]
-Outcome = Literal["success", "collision", "timeout"]
-
-
-@dataclass(frozen=True)
-class Run:
-    """A training run as stored (``config`` and ``tags`` are copies; changing them stores nothing)."""
-
-    id: int
-    name: str
-    algo: str
-    world: str
-    status: RunStatus
-    config: dict[str, Any]
-    seed: int
-    steps_done: int
-    steps_planned: int
-    created_at: datetime
-    started_at: datetime | None
-    finished_at: datetime | None
-    navrl_version: str
-    host: str
-    """Host of the process that last owned the run."""
-    pid: int | None
-    """Process id of that owner; a `running` run whose owner is gone was killed."""
-    tags: tuple[str, ...]
-    notes: str
-    heartbeat_at: datetime | None = None
-    """When the owner of a `running` run last renewed its lease."""
-    damaged: str | None = None
-    """What of this run's row could not be read back (its config is then empty), else None."""
-
-    def owner_alive(self, *, timeout_s: float = LEASE_TIMEOUT_S) -> bool:
-        """Whether a live process holds this `running` run's lease (this process included)."""
-        return self.status == "running" and _lease_alive(
-            self.host, self.pid, self.heartbeat_at, _now(), timeout_s
-        )
-
-    def owner(self) -> str:
-        """The owner in words: ``process 123 on host-a``."""
-        return f"process {self.pid} on {self.host}"
-
-
-@dataclass(frozen=True)
-class BlobInfo:
-    """Size and digest of one stored part of a checkpoint."""
-
-    size_bytes: int
-    sha256: str
-
-
-@dataclass(frozen=True)
-class Checkpoint:
-    """A checkpoint's metadata; its bytes come from :meth:`Store.load_checkpoint`."""
-
-    id: int
-    run_id: int
-    step: int
-    kind: CheckpointKind
-    created_at: datetime
-    eval_metrics: dict[str, Any] | None
-    state: BlobInfo | None
-    """The full resumable training state; None once pruned."""
-    weights: BlobInfo | None
-    """A weights-only snapshot, kept when the state is pruned; None if none was saved."""
-
-    @property
-    def resumable(self) -> bool:
-        """Whether training can continue from this checkpoint."""
-        return self.state is not None
-
-    @property
-    def size_bytes(self) -> int:
-        return sum(part.size_bytes for part in (self.state, self.weights) if part is not None)
-
-
-@dataclass(frozen=True)
-class MetricSeries:
-    """One metric of a run over steps, in step order."""
-
-    run_id: int
-    key: str
-    steps: tuple[int, ...]
-    values: tuple[float, ...]
-    wall_times: tuple[float, ...]
-    """Seconds since the Unix epoch when each value was logged."""
-
-    def __len__(self) -> int:
-        return len(self.steps)
-
-
-@dataclass(frozen=True)
-class EpisodeResult:
-    """One evaluation episode."""
-
-    seed: int
-    outcome: Outcome
-    episode_return: float
-    steps: int
-    path_length_m: float
-    """Distance the robot travelled (m)."""
-    optimal_distance_m: float | None = None
-    """Shortest start-to-goal distance (m) SPL is measured against; None when unknown."""
-
-
-@dataclass(frozen=True)
-class Evaluation:
-    """One evaluation of a run's policy: its protocol and results (episodes: :meth:`Store.episodes`)."""
-
-    id: int
-    run_id: int
-    checkpoint_id: int | None
-    step: int
-    created_at: datetime
-    world: str
-    episodes: int
-    eval_seed: int
-    deterministic: bool
-    success_rate: float
-    collision_rate: float
-    timeout_rate: float
-    mean_return: float
-    mean_steps: float
-    mean_path_length_m: float
-    spl: float
-    navrl_version: str
-
-
-SchemaState = Literal["current", "behind", "ahead", "unknown", "empty", "missing"]
-
-
-@dataclass(frozen=True)
-class SchemaStatus:
-    """Which schema revision a database holds, against the one this navrl needs."""
-
-    url: str
-    revision: str | None
-    head: str
-    state: SchemaState
-    """current (matches), behind (needs `navrl db upgrade`), ahead (made by a newer navrl),
-    unknown (a revision navrl never made), empty (no tables yet), missing (a SQLite file that
-    does not exist yet)."""
-
-    def describe(self) -> str:
-        where = display_url(self.url)
-        if self.state == "current":
-            return f"{where}: schema {self.revision} (current)"
-        if self.state == "behind":
-            return (
-                f"{where}: schema {self.revision}, this navrl needs {self.head}; "
-                f"run `navrl db upgrade --store {where}`"
-            )
-        if self.state == "ahead":
-            return (
-                f"{where}: schema {self.revision} is newer than this navrl knows ({self.head}); "
-                "upgrade navrl to use this store"
-            )
-        if self.state == "unknown":
-            return (
-                f"{where}: schema {self.revision} is not one navrl ever made (this navrl's is "
-                f"{self.head}); its alembic_version table was changed by hand: repair it"
-            )
-        what = "no such file" if self.state == "missing" else "no navrl tables"
-        return (
-            f"{where}: {what} yet; it gets schema {self.head} on first use, "
-            f"or now with `navrl db upgrade --store {where}`"
-        )
-
-
-RunRef = int | str | Run
-CheckpointRef = int | Checkpoint
-
-
-# ---------------------------------------------------------------------------------------
-# JSON with non-finite floats (JSON has no NaN or Infinity, PostgreSQL's JSON type refuses them)
-# ---------------------------------------------------------------------------------------
-
-_FLOAT_TAG = "$float"
-
-
-def _encode_json(value: Any, path: str = "config") -> Any:
-    if isinstance(value, bool) or value is None or isinstance(value, str | int):
-        return value
-    if isinstance(value, float):
-        return value if math.isfinite(value) else {_FLOAT_TAG: repr(value)}
-    if isinstance(value, Mapping):
-        out = {}
-        for key, item in value.items():
-            if not isinstance(key, str):
-                raise StoreValueError(f"{path}: key {key!r} is not a string; JSON keys must be strings")
-            out[key] = _encode_json(item, f"{path}.{key}")
-        return out
-    if isinstance(value, list | tuple):
-        return [_encode_json(item, f"{path}[{i}]") for i, item in enumerate(value)]
-    raise StoreValueError(
-        f"{path}: a {type(value).__name__} cannot be stored as JSON; use numbers, strings, "
-        "booleans, lists and tables"
-    )
-
-
-def _decode_json(value: Any) -> Any:
-    if isinstance(value, dict):
-        if len(value) == 1 and _FLOAT_TAG in value:
-            return float(value[_FLOAT_TAG])
-        return {key: _decode_json(item) for key, item in value.items()}
-    if isinstance(value, list):
-        return [_decode_json(item) for item in value]
-    return value
-
-
-# ---------------------------------------------------------------------------------------
-# Engine, SQLite connection set-up, error translation
-# ---------------------------------------------------------------------------------------
-
-
-def _install_sqlite_hooks(engine: Engine, *, busy_timeout_s: float, foreign_keys: bool) -> None:
-    @event.listens_for(engine, "connect")
-    def _on_connect(dbapi_connection: Any, _record: Any) -> None:
-        # Hand BEGIN over to the "begin" hook below (the sqlite3 module's own implicit BEGIN
-        # is always DEFERRED, and it skips BEGIN before SELECT and DDL).
-        dbapi_connection.isolation_level = None
-        cursor = dbapi_connection.cursor()
-        try:
-            # Wait this long for another process's lock instead of failing at once with
-            # "database is locked". Set first, so the statements below wait as well.
-            cursor.execute(f"PRAGMA busy_timeout = {round(busy_timeout_s * 1000)}")
-            # Write-ahead log: readers never block the writer nor the writer readers, so
-            # many processes can share one file; a crash mid-write leaves the last commit
-            # intact (uncommitted pages in the log are ignored on recovery).
-            cursor.execute("PRAGMA journal_mode = WAL")
-            # In WAL mode NORMAL syncs at checkpoints instead of every commit: a killed
-            # process loses nothing it committed and the file is never corrupted; only an
-            # OS crash or power cut may drop the last commits. FULL costs an fsync per write.
-            cursor.execute("PRAGMA synchronous = NORMAL")
-            # SQLite enforces foreign keys only when asked, per connection; deleting a run
-            # relies on them to cascade to its checkpoints, metrics and evaluations.
-            # Migrations turn them off: SQLite alters a table by rebuilding it, and dropping
-            # the old table would cascade-delete every child row. They check the keys with
-            # PRAGMA foreign_key_check before committing instead.
-            cursor.execute(f"PRAGMA foreign_keys = {'ON' if foreign_keys else 'OFF'}")
-        finally:
-            cursor.close()
-
-    @event.listens_for(engine, "begin")
-    def _on_begin(connection: Connection) -> None:
-        # A write takes the write lock at BEGIN, waiting busy_timeout for it. A deferred
-        # transaction that has read and then writes cannot wait: it fails with SQLITE_BUSY.
-        write = connection.get_execution_options().get(_WRITE, False)
-        connection.exec_driver_sql("BEGIN IMMEDIATE" if write else "BEGIN")
-
-
-#: The pip package of a database driver module, where the two names differ.
-_DRIVER_PACKAGES = {
-    "MySQLdb": "mysqlclient",
-    "pymysql": "PyMySQL",
-    "psycopg": "'psycopg[binary]'",
-    "psycopg2": "psycopg2-binary",
-    "cx_Oracle": "cx-Oracle",
-    "pyodbc": "pyodbc",
-}
-
-
-def _create_engine(url: str, *, busy_timeout_s: float, foreign_keys: bool = True) -> Engine:
-    where = display_url(url)
-    try:
-        engine = sa.create_engine(url)
-    except NoSuchModuleError:
-        raise StoreOpenError(
-            f"cannot open store {where}: unknown database kind '{make_url(url).drivername}'; "
-            "use a SQLAlchemy URL such as sqlite:///navrl.db or postgresql://user@host/db"
-        ) from None
-    except ImportError as exc:
-        package = _DRIVER_PACKAGES.get((exc.name or "").split(".")[0], exc.name or "the driver")
-        raise StoreOpenError(
-            f"cannot open store {where}: its database driver is not installed ({exc}); "
-            f"install it into navrl's environment (pip install {package})"
-        ) from None
-    except ArgumentError as exc:
-        raise StoreOpenError(f"cannot open store {where}: {exc}; check the URL") from None
-    if engine.dialect.name == "sqlite":
-        _install_sqlite_hooks(engine, busy_timeout_s=busy_timeout_s, foreign_keys=foreign_keys)
-    return engine
-
-
-#: SQLSTATEs worth retrying: serialization failure, deadlock detected, lock not available.
-_TRANSIENT_SQLSTATES = frozenset({"40001", "40P01", "55P03"})
-_SQLITE_BUSY, _SQLITE_LOCKED = 5, 6
-
-
-def _is_transient(exc: DBAPIError) -> bool:
-    """Whether ``exc`` means "another transaction holds a lock; try again"."""
-    orig = exc.orig
-    code = getattr(orig, "sqlite_errorcode", None)
-    if code is not None:
-        return code & 0xFF in (_SQLITE_BUSY, _SQLITE_LOCKED)  # extended codes keep the base in the low byte
-    state = getattr(orig, "sqlstate", None) or getattr(orig, "pgcode", None)
-    return state in _TRANSIENT_SQLSTATES or "database is locked" in str(orig)
-
-
-def _translate(exc: SQLAlchemyError, url: str) -> StoreError:
-    """A navrl error for a database error, without the SQL statement and its parameters."""
-    where = display_url(url)
-    if isinstance(exc, DBAPIError):
-        reason = str(exc.orig).strip() or type(exc.orig).__name__
-        if _is_transient(exc):
-            return StoreBusyError(f"store {where} is locked by another process ({reason})")
-        if isinstance(exc, IntegrityError):
-            return StoreConflictError(
-                f"store {where} refused a write ({reason}); nothing was written: another process may "
-                "have written the same row at the same moment, try again"
-            )
-        return StoreError(
-            f"store {where}: database error: {reason}; check the store URL and that the database "
-            f"is reachable and writable (`navrl db current --store {where}`)"
-        )
-    return StoreError(f"store {where}: {exc}")
-
-
-def _open_error(exc: SQLAlchemyError, url: str) -> StoreOpenError:
-    reason = str(exc.orig).strip() if isinstance(exc, DBAPIError) else str(exc)
-    path = _sqlite_file(url)
-    if path is None:
-        hint = "check the URL, that the database server is up and that you may connect"
-    elif path.is_dir():
-        reason, hint = f"{path} is a directory", "give the path of a file"
-    elif not path.parent.is_dir():
-        reason, hint = f"directory {path.parent} does not exist", "create it first"
-    elif "not a database" in reason or "malformed" in reason:
-        size = path.stat().st_size if path.exists() else 0
-        if 0 < size < 100 or "malformed" in reason:  # shorter than a SQLite header, or broken inside
-            reason = f"{reason} ({path} is damaged: truncated or overwritten, {size:,} bytes)"
-            hint = "restore it from a backup"
-        else:
-            hint = "give the path of a navrl store or of a new file"
-    else:
-        hint = "check that the file and its directory are readable and writable"
-    return StoreOpenError(
-        f"cannot open store {display_url(url)}: {reason}; {hint}, or choose another store with "
-        f"--store or ${STORE_ENV}"
-    )
-
-
-# ---------------------------------------------------------------------------------------
-# Schema version and migrations
-# ---------------------------------------------------------------------------------------
-
-
-def alembic_config(connection: Connection | None = None, url: str | None = None) -> Any:
-    """An Alembic ``Config`` for navrl's migrations, bound to an open connection or a URL.
-
-    The package ships no alembic.ini; a developer adds a revision with
-    ``alembic.command.revision(alembic_config(url="sqlite:///dev.db"), "message", autogenerate=True)``.
-    """
-    from alembic.config import Config  # imported here: opening a current store never needs alembic
-
-    config = Config()
-    config.set_main_option("script_location", str(MIGRATIONS_DIR))
-    if url is not None:
-        config.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
-    config.attributes["connection"] = connection
-    return config
-
-
-def _known_revisions() -> set[str]:
-    from alembic.script import ScriptDirectory
-
-    return {script.revision for script in ScriptDirectory.from_config(alembic_config()).walk_revisions()}
-
-
-def _schema_status(connection: Connection, url: str) -> SchemaStatus:
-    inspector = sa.inspect(connection)
-    tables = set(inspector.get_table_names())
-    revisions = []
-    if "alembic_version" in tables:
-        revisions = connection.execute(sa.text("SELECT version_num FROM alembic_version")).scalars().all()
-    if not revisions:
-        if tables - {"alembic_version"}:
-            raise SchemaVersionError(
-                f"{display_url(url)} holds tables ({', '.join(sorted(tables))}) but no navrl schema "
-                f"version: it is not a navrl store; choose another store with --store or ${STORE_ENV}"
-            )
-        return SchemaStatus(url, None, SCHEMA_REVISION, "empty")
-    if len(revisions) > 1:
-        raise SchemaVersionError(
-            f"{display_url(url)} records several schema versions ({', '.join(revisions)}); "
-            "it was migrated by hand: repair its alembic_version table"
-        )
-    revision = revisions[0]
-    if revision == SCHEMA_REVISION:
-        return SchemaStatus(url, revision, SCHEMA_REVISION, "current")
-    if revision in _known_revisions():
-        return SchemaStatus(url, revision, SCHEMA_REVISION, "behind")
-    newer = revision.isdigit() and SCHEMA_REVISION.isdigit() and int(revision) > int(SCHEMA_REVISION)
-    return SchemaStatus(url, revision, SCHEMA_REVISION, "ahead" if newer else "unknown")
-
-
-def schema_status(url: str | None = None, *, busy_timeout_s: float = 10.0) -> SchemaStatus:
-    """The schema revision of the store at ``url`` (resolved as :func:`resolve_store_url`).
-
-    Reads only; a SQLite file that does not exist is reported as ``missing``, not created.
-    """
-    url = resolve_store_url(url)
-    path = _sqlite_file(url)
-    if path is not None and not path.exists() and path.parent.is_dir():
-        return SchemaStatus(url, None, SCHEMA_REVISION, "missing")
-    engine = _create_engine(url, busy_timeout_s=busy_timeout_s)
-    try:
-        with engine.connect() as connection:
-            return _schema_status(connection, url)
-    except SQLAlchemyError as exc:
-        raise _open_error(exc, url) from None
-    finally:
-        engine.dispose()
-
-
-def upgrade(url: str | None = None, *, busy_timeout_s: float = 30.0) -> tuple[SchemaStatus, SchemaStatus]:
-    """Bring the store at ``url`` to this navrl's schema; returns (before, after).
-
-    One transaction that holds the write lock: concurrent upgrades and writers wait, and a
-    failed migration leaves the store as it was.
-    """
-    url = resolve_store_url(url)
-    engine = _create_engine(url, busy_timeout_s=busy_timeout_s, foreign_keys=False)
-    try:
-        return _migrate(engine, url)
-    except SQLAlchemyError as exc:
-        raise _open_error(exc, url) from None
-    finally:
-        engine.dispose()
-
-
-def _migrate(engine: Engine, url: str) -> tuple[SchemaStatus, SchemaStatus]:
-    from alembic import command  # imported here: only migrations need alembic's machinery
-
-    with engine.execution_options(**{_WRITE: True}).connect() as connection, connection.begin():
-        before = _schema_status(connection, url)  # under the lock: another process may have upgraded
-        if before.state in ("ahead", "unknown"):
-            raise SchemaVersionError(before.describe())
-        if before.state != "current":
-            command.upgrade(alembic_config(connection), SCHEMA_REVISION)
-            _check_foreign_keys(connection, url)
-        after = _schema_status(connection, url)
-    return before, after
-
-
-def _check_foreign_keys(connection: Connection, url: str) -> None:
-    """Refuse to commit a migration that left dangling references (SQLite ran it without FK checks)."""
-    if connection.dialect.name != "sqlite":
-        return  # other backends checked every statement
-    broken = connection.exec_driver_sql("PRAGMA foreign_key_check").fetchall()
-    if broken:
-        raise SchemaVersionError(
-            f"upgrading {display_url(url)} would leave {len(broken)} broken references "
-            f"(first: {tuple(broken[0])}); nothing was changed — report this as a navrl bug"
-        )
-
 
 # ---------------------------------------------------------------------------------------
 # The store
@@ -644,7 +99,6 @@ _TRANSITIONS: dict[str, frozenset[str]] = {
 }
 
 _MAX_ID = 2**31 - 1  # ids are 32-bit INTEGER columns; a larger number names no run on any backend
-_NAME_RE = re.compile(rf"[A-Za-z0-9][A-Za-z0-9._-]{{0,{NAME_LENGTH - 1}}}")
 _ADJECTIVES = (
     "agile", "amber", "bold", "brave", "bright", "calm", "clever", "crisp", "daring", "deft",
     "eager", "fair", "fast", "fleet", "gentle", "glad", "golden", "keen", "kind", "lively",
@@ -657,113 +111,6 @@ _NOUNS = (
     "meerkat", "newt", "ocelot", "orbit", "osprey", "otter", "panda", "pilot", "puffin", "quokka",
     "raven", "robin", "rover", "sparrow", "stork", "tapir", "tern", "vole", "walrus", "wombat",
 )  # fmt: skip
-
-
-def _now() -> datetime:
-    return datetime.now(UTC)
-
-
-def _lease_alive(
-    host: str, pid: int | None, heartbeat_at: datetime | None, now: datetime, timeout_s: float
-) -> bool:
-    """Whether the lease of the owner (host, pid), last renewed at ``heartbeat_at``, still holds.
-
-    A lease not renewed for ``timeout_s`` has lapsed. On this host the owner's process must
-    also exist (kill -9 frees a run at once); on another host the heartbeat is all there is."""
-    if heartbeat_at is not None and (now - heartbeat_at).total_seconds() >= timeout_s:
-        return False
-    if host != socket.gethostname():
-        return heartbeat_at is not None
-    if pid is None:
-        return False
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except (ProcessLookupError, OverflowError, ValueError):
-        return False
-    except PermissionError:  # it exists, owned by another user
-        return True
-    return True
-
-
-def _is_me(row: models.Run) -> bool:
-    return row.host == socket.gethostname() and row.pid == os.getpid()
-
-
-def owned_elsewhere(run: Run | models.Run, doing: str) -> str | None:
-    """Why ``doing`` must be refused to ``run`` — another live process trains it (the message
-    names that owner) — or None."""
-    if run.status != "running" or (run.host == socket.gethostname() and run.pid == os.getpid()):
-        return None
-    now = _now()
-    if not _lease_alive(run.host, run.pid, run.heartbeat_at, now, LEASE_TIMEOUT_S):
-        return None
-    beat = "" if run.heartbeat_at is None else f", alive {(now - run.heartbeat_at).total_seconds():.0f} s ago"
-    return (
-        f"run {run.id} ({run.name}) is being trained by process {run.pid} on {run.host}{beat}; "
-        f"cannot {doing} it: stop that process first (Ctrl-C), or wait for it to finish"
-    )
-
-
-def _check_owner(row: models.Run, doing: str) -> None:
-    """Refuse ``doing`` to a run that another live process trains (RunOwnedError)."""
-    message = owned_elsewhere(row, doing)
-    if message is not None:
-        raise RunOwnedError(message)
-
-
-def _as_int(value: Any, what: str, *, minimum: int | None = 0) -> int:
-    if isinstance(value, bool):
-        raise StoreValueError(f"{what} must be an integer, got {value!r}")
-    try:
-        number = operator.index(value)
-    except TypeError:
-        raise StoreValueError(f"{what} must be an integer, got {value!r}") from None
-    if minimum is not None and number < minimum:
-        raise StoreValueError(f"{what} must be >= {minimum}, got {number}")
-    return number
-
-
-def _as_finite(value: Any, what: str) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise StoreValueError(f"{what} must be a number, got {value!r}") from None
-    if not math.isfinite(number):
-        raise StoreValueError(f"{what} must be finite, got {number}")
-    return number
-
-
-def _as_text(value: Any, what: str, max_length: int) -> str:
-    if not isinstance(value, str) or not value.strip():
-        raise StoreValueError(f"{what} must be a non-empty string, got {value!r}")
-    if len(value) > max_length:
-        raise StoreValueError(f"{what} must be at most {max_length} characters, got {len(value)}")
-    return value
-
-
-def _check_name(name: str) -> str:
-    if not isinstance(name, str) or not _NAME_RE.fullmatch(name) or name.isdigit():
-        raise StoreValueError(
-            f"run name {name!r}: use letters, digits, '.', '_' and '-' (at most {NAME_LENGTH}), "
-            "starting with a letter or digit, and not only digits (those are run ids)"
-        )
-    return name
-
-
-def _check_choice(value: Any, choices: tuple[str, ...], what: str) -> str:
-    if value not in choices:
-        raise StoreValueError(f"{what} must be one of {', '.join(choices)}; got {value!r}")
-    return value
-
-
-def _as_bytes(data: Any, what: str) -> bytes:
-    if isinstance(data, bytes):
-        return data
-    if isinstance(data, bytearray | memoryview):
-        return bytes(data)
-    raise StoreValueError(f"{what} must be bytes (e.g. a torch.save buffer), got {type(data).__name__}")
 
 
 def _run_dc(row: models.Run) -> Run:

@@ -1,11 +1,11 @@
 """Alembic environment for navrl's store, run programmatically (no alembic.ini).
 
-navrl calls it through :func:`navrl.store.store.upgrade`, which passes an open connection
+navrl calls it through :func:`navrl.store.schema.upgrade`, which passes an open connection
 inside a transaction that holds the write lock (``config.attributes["connection"]``). A
 developer adding a revision passes a URL instead, for example::
 
     from alembic import command
-    from navrl.store.store import alembic_config
+    from navrl.store.schema import alembic_config
     command.upgrade(alembic_config(url="sqlite:///dev.db"), "head")
     command.revision(alembic_config(url="sqlite:///dev.db"), "add a column", autogenerate=True)
 
@@ -17,8 +17,8 @@ from __future__ import annotations
 from alembic import context
 from sqlalchemy.engine import Connection
 
+from navrl.store.engine import _create_engine
 from navrl.store.models import Base
-from navrl.store.store import _create_engine
 
 config = context.config
 OPTIONS = {

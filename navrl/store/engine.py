@@ -1,0 +1,144 @@
+"""Engines: SQLite connection settings (WAL, busy timeout, BEGIN IMMEDIATE for writes), missing
+drivers, and database errors translated into one-line store errors."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import sqlalchemy as sa
+from sqlalchemy import event
+from sqlalchemy.engine import Connection, Engine, make_url
+from sqlalchemy.exc import ArgumentError, DBAPIError, IntegrityError, NoSuchModuleError, SQLAlchemyError
+
+from navrl.store.errors import StoreBusyError, StoreConflictError, StoreError, StoreOpenError
+from navrl.store.urls import STORE_ENV, display_url, sqlite_path
+
+#: Connection execution option that marks a write transaction (BEGIN IMMEDIATE on SQLite).
+_WRITE = "navrl_write"
+
+
+def _install_sqlite_hooks(engine: Engine, *, busy_timeout_s: float, foreign_keys: bool) -> None:
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_connection: Any, _record: Any) -> None:
+        # Hand BEGIN over to the "begin" hook below (the sqlite3 module's own implicit BEGIN
+        # is always DEFERRED, and it skips BEGIN before SELECT and DDL).
+        dbapi_connection.isolation_level = None
+        cursor = dbapi_connection.cursor()
+        try:
+            # Wait this long for another process's lock instead of failing at once with
+            # "database is locked". Set first, so the statements below wait as well.
+            cursor.execute(f"PRAGMA busy_timeout = {round(busy_timeout_s * 1000)}")
+            # Write-ahead log: readers never block the writer nor the writer readers, so
+            # many processes can share one file; a crash mid-write leaves the last commit
+            # intact (uncommitted pages in the log are ignored on recovery).
+            cursor.execute("PRAGMA journal_mode = WAL")
+            # In WAL mode NORMAL syncs at checkpoints instead of every commit: a killed
+            # process loses nothing it committed and the file is never corrupted; only an
+            # OS crash or power cut may drop the last commits. FULL costs an fsync per write.
+            cursor.execute("PRAGMA synchronous = NORMAL")
+            # SQLite enforces foreign keys only when asked, per connection; deleting a run
+            # relies on them to cascade to its checkpoints, metrics and evaluations.
+            # Migrations turn them off: SQLite alters a table by rebuilding it, and dropping
+            # the old table would cascade-delete every child row. They check the keys with
+            # PRAGMA foreign_key_check before committing instead.
+            cursor.execute(f"PRAGMA foreign_keys = {'ON' if foreign_keys else 'OFF'}")
+        finally:
+            cursor.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(connection: Connection) -> None:
+        # A write takes the write lock at BEGIN, waiting busy_timeout for it. A deferred
+        # transaction that has read and then writes cannot wait: it fails with SQLITE_BUSY.
+        write = connection.get_execution_options().get(_WRITE, False)
+        connection.exec_driver_sql("BEGIN IMMEDIATE" if write else "BEGIN")
+
+
+#: The pip package of a database driver module, where the two names differ.
+_DRIVER_PACKAGES = {
+    "MySQLdb": "mysqlclient",
+    "pymysql": "PyMySQL",
+    "psycopg": "'psycopg[binary]'",
+    "psycopg2": "psycopg2-binary",
+    "cx_Oracle": "cx-Oracle",
+    "pyodbc": "pyodbc",
+}
+
+
+def _create_engine(url: str, *, busy_timeout_s: float, foreign_keys: bool = True) -> Engine:
+    where = display_url(url)
+    try:
+        engine = sa.create_engine(url)
+    except NoSuchModuleError:
+        raise StoreOpenError(
+            f"cannot open store {where}: unknown database kind '{make_url(url).drivername}'; "
+            "use a SQLAlchemy URL such as sqlite:///navrl.db or postgresql://user@host/db"
+        ) from None
+    except ImportError as exc:
+        package = _DRIVER_PACKAGES.get((exc.name or "").split(".")[0], exc.name or "the driver")
+        raise StoreOpenError(
+            f"cannot open store {where}: its database driver is not installed ({exc}); "
+            f"install it into navrl's environment (pip install {package})"
+        ) from None
+    except ArgumentError as exc:
+        raise StoreOpenError(f"cannot open store {where}: {exc}; check the URL") from None
+    if engine.dialect.name == "sqlite":
+        _install_sqlite_hooks(engine, busy_timeout_s=busy_timeout_s, foreign_keys=foreign_keys)
+    return engine
+
+
+#: SQLSTATEs worth retrying: serialization failure, deadlock detected, lock not available.
+_TRANSIENT_SQLSTATES = frozenset({"40001", "40P01", "55P03"})
+_SQLITE_BUSY, _SQLITE_LOCKED = 5, 6
+
+
+def _is_transient(exc: DBAPIError) -> bool:
+    """Whether ``exc`` means "another transaction holds a lock; try again"."""
+    orig = exc.orig
+    code = getattr(orig, "sqlite_errorcode", None)
+    if code is not None:
+        return code & 0xFF in (_SQLITE_BUSY, _SQLITE_LOCKED)  # extended codes keep the base in the low byte
+    state = getattr(orig, "sqlstate", None) or getattr(orig, "pgcode", None)
+    return state in _TRANSIENT_SQLSTATES or "database is locked" in str(orig)
+
+
+def _translate(exc: SQLAlchemyError, url: str) -> StoreError:
+    """A navrl error for a database error, without the SQL statement and its parameters."""
+    where = display_url(url)
+    if isinstance(exc, DBAPIError):
+        reason = str(exc.orig).strip() or type(exc.orig).__name__
+        if _is_transient(exc):
+            return StoreBusyError(f"store {where} is locked by another process ({reason})")
+        if isinstance(exc, IntegrityError):
+            return StoreConflictError(
+                f"store {where} refused a write ({reason}); nothing was written: another process may "
+                "have written the same row at the same moment, try again"
+            )
+        return StoreError(
+            f"store {where}: database error: {reason}; check the store URL and that the database "
+            f"is reachable and writable (`navrl db current --store {where}`)"
+        )
+    return StoreError(f"store {where}: {exc}")
+
+
+def _open_error(exc: SQLAlchemyError, url: str) -> StoreOpenError:
+    reason = str(exc.orig).strip() if isinstance(exc, DBAPIError) else str(exc)
+    path = sqlite_path(url)
+    if path is None:
+        hint = "check the URL, that the database server is up and that you may connect"
+    elif path.is_dir():
+        reason, hint = f"{path} is a directory", "give the path of a file"
+    elif not path.parent.is_dir():
+        reason, hint = f"directory {path.parent} does not exist", "create it first"
+    elif "not a database" in reason or "malformed" in reason:
+        size = path.stat().st_size if path.exists() else 0
+        if 0 < size < 100 or "malformed" in reason:  # shorter than a SQLite header, or broken inside
+            reason = f"{reason} ({path} is damaged: truncated or overwritten, {size:,} bytes)"
+            hint = "restore it from a backup"
+        else:
+            hint = "give the path of a navrl store or of a new file"
+    else:
+        hint = "check that the file and its directory are readable and writable"
+    return StoreOpenError(
+        f"cannot open store {display_url(url)}: {reason}; {hint}, or choose another store with "
+        f"--store or ${STORE_ENV}"
+    )

@@ -1,0 +1,75 @@
+"""The run lease: who owns a `running` run (host, pid, heartbeat), and whether that owner lives."""
+
+from __future__ import annotations
+
+import os
+import socket
+from datetime import UTC, datetime
+from typing import TYPE_CHECKING
+
+from navrl.store import models
+from navrl.store.errors import RunOwnedError
+
+if TYPE_CHECKING:
+    from navrl.store.records import Run
+
+#: The owner of a `running` run renews its lease (``Run.heartbeat_at``) at least this often...
+LEASE_RENEW_S = 30.0
+#: ...and a run whose lease has not been renewed for this long may be taken over: its owner
+#: is taken for gone (a host that lost power, a process stopped with Ctrl-Z). On the owner's
+#: own host a dead process id frees the run at once.
+LEASE_TIMEOUT_S = 300.0
+
+
+def _now() -> datetime:
+    return datetime.now(UTC)
+
+
+def _lease_alive(
+    host: str, pid: int | None, heartbeat_at: datetime | None, now: datetime, timeout_s: float
+) -> bool:
+    """Whether the lease of the owner (host, pid), last renewed at ``heartbeat_at``, still holds.
+
+    A lease not renewed for ``timeout_s`` has lapsed. On this host the owner's process must
+    also exist (kill -9 frees a run at once); on another host the heartbeat is all there is."""
+    if heartbeat_at is not None and (now - heartbeat_at).total_seconds() >= timeout_s:
+        return False
+    if host != socket.gethostname():
+        return heartbeat_at is not None
+    if pid is None:
+        return False
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except (ProcessLookupError, OverflowError, ValueError):
+        return False
+    except PermissionError:  # it exists, owned by another user
+        return True
+    return True
+
+
+def _is_me(row: models.Run) -> bool:
+    return row.host == socket.gethostname() and row.pid == os.getpid()
+
+
+def owned_elsewhere(run: Run | models.Run, doing: str) -> str | None:
+    """Why ``doing`` must be refused to ``run`` — another live process trains it (the message
+    names that owner) — or None."""
+    if run.status != "running" or (run.host == socket.gethostname() and run.pid == os.getpid()):
+        return None
+    now = _now()
+    if not _lease_alive(run.host, run.pid, run.heartbeat_at, now, LEASE_TIMEOUT_S):
+        return None
+    beat = "" if run.heartbeat_at is None else f", alive {(now - run.heartbeat_at).total_seconds():.0f} s ago"
+    return (
+        f"run {run.id} ({run.name}) is being trained by process {run.pid} on {run.host}{beat}; "
+        f"cannot {doing} it: stop that process first (Ctrl-C), or wait for it to finish"
+    )
+
+
+def _check_owner(row: models.Run, doing: str) -> None:
+    """Refuse ``doing`` to a run that another live process trains (RunOwnedError)."""
+    message = owned_elsewhere(row, doing)
+    if message is not None:
+        raise RunOwnedError(message)
