@@ -71,8 +71,9 @@ def guard_outputs(
     and the files of the store it would use (``--store``, ``$NAVRL_STORE`` or the default)
     protected; ``suffix`` (``.png``): the only kind of file these outputs can be. Returns the
     protected list, for the writer to check again."""
-    from navrl.outputs import check_output, store_files
+    from navrl.outputs import check_output
     from navrl.store import resolve_store_url
+    from navrl.store.urls import store_files
 
     protect = [Path(p) for p in inputs if p is not None and Path(p).is_file()]
     with suppress(NavrlError):  # a malformed store URL is reported by the command that opens it
@@ -332,7 +333,7 @@ RunArg = Annotated[str, typer.Argument(metavar="RUN", help="Run id or name.", sh
 AlgoOpt = Annotated[str | None, typer.Option("--algo", help="dqn (discrete actions) or td3 (continuous).")]
 WorldOpt = Annotated[str | None, typer.Option("--world", help="World name or world file.")]
 StepsOpt = Annotated[int | None, typer.Option("--steps", min=1, help="Env steps to train (all robots).")]
-SeedOpt = Annotated[int | None, typer.Option("--seed", min=0, help="Run seed, 0..99,999.")]
+SeedOpt = Annotated[int | None, typer.Option("--seed", min=0, help="Run seed, 0..99,999 (train.seed).")]
 NameOpt = Annotated[str | None, typer.Option("--name", help="A unique name (generated when left out).")]
 ConfigOpt = Annotated[
     Path | None,
@@ -590,7 +591,9 @@ def resume(
 
 def _print_evaluation(ev: dict, *, title: str) -> None:
     table = Table("metric", "value", "95% CI", title=title)
-    for outcome in ("success", "collision", "timeout"):
+    from navrl.config import OUTCOMES
+
+    for outcome in OUTCOMES:
         lo, hi = ev["ci95"][f"{outcome}_rate"]
         table.add_row(f"{outcome} rate", f"{ev[f'{outcome}_rate']:.1%}", f"{lo:.1%} – {hi:.1%}")
     table.add_row("mean return", f"{ev['mean_return']:.2f}", "")

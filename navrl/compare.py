@@ -596,7 +596,7 @@ def plot(comparison: Comparison, path: str | Path, *, protect: Iterable[str | Pa
     """Learning curves (periodic evaluation vs env steps, mean and 95% bootstrap band per
     group) beside the per-group scores (IQM with its interval, one dot per run); PNG.
 
-    ``protect``: files the PNG must not replace (the store's, see :func:`navrl.outputs.store_files`).
+    ``protect``: files the PNG must not replace (the store's, see :func:`navrl.store.urls.store_files`).
     """
     import matplotlib
 

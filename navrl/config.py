@@ -261,6 +261,9 @@ def apply_overrides(cfg: C, overrides: Mapping[str, Any] | Iterable[str], *, pre
 # The simulator
 # ---------------------------------------------------------------------------------------
 
+OUTCOMES = ("success", "collision", "timeout")
+"""How an episode ends (the simulator's ``info["outcome"]``, the store's episode rows)."""
+
 #: The default discrete action table, as (v / v_max, ω / ω_max): five turn rates at full
 #: speed, then turning on the spot to the right and to the left.
 DEFAULT_DISCRETE_ACTIONS: tuple[tuple[float, float], ...] = (

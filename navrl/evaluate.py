@@ -21,9 +21,8 @@ from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 import numpy as np
 from gymnasium.utils import seeding
 
-from navrl.config import SimConfig
+from navrl.config import OUTCOMES, SimConfig
 from navrl.sim.env import NavSim
-from navrl.sim.task import OUTCOMES
 from navrl.sim.worlds import get_world
 from navrl.store import EpisodeResult
 
@@ -40,8 +39,6 @@ checkpoint chosen as best was never picked on the episodes `navrl eval` reports.
 VALIDATION_SEEDS_PER_RUN = 1_000
 TRAIN_SEEDS_PER_RUN = 10_000
 """Training robot i of a run seeded r uses env seed r * TRAIN_SEEDS_PER_RUN + i."""
-MAX_RUN_SEED = EVAL_SEED_OFFSET // TRAIN_SEEDS_PER_RUN - 1
-"""The largest run seed whose training seeds stay below every evaluation seed."""
 EVAL_PARALLEL_ROBOTS = 16
 """Robots that run evaluation episodes side by side."""
 Z_95 = 1.959963984540054
@@ -384,8 +381,8 @@ def evaluate_checkpoint(
     """
     from contextlib import nullcontext
 
-    from navrl.outputs import store_files
     from navrl.sim.record import McapRecording, TraceCollector
+    from navrl.store.urls import store_files
 
     loaded = load_checkpoint_policy(store, run_ref, which=which, world=world, stochastic=stochastic)
     run, checkpoint, cfg = loaded.run, loaded.checkpoint, loaded.config
@@ -445,9 +442,10 @@ def render_checkpoint(
     ``output`` is checked before any episode runs (it must not be one of the store's files);
     the PNG appears only when complete."""
     from navrl.errors import NavrlError
-    from navrl.outputs import check_output, store_files
+    from navrl.outputs import check_output
     from navrl.sim.record import TraceCollector
     from navrl.sim.render import MAX_PANELS, counted, picture_summary, save_trajectories_png
+    from navrl.store.urls import store_files
 
     loaded = load_checkpoint_policy(store, run_ref, which=which, world=world)
     run, checkpoint, sim_config = loaded.run, loaded.checkpoint, loaded.config.sim

@@ -52,10 +52,11 @@ from navrl.config import NetworkConfig, RunConfig, from_dict, to_dict
 from navrl.errors import NavrlError
 from navrl.learners import DQN
 from navrl.learners.networks import actor_network, q_network
-from navrl.outputs import PathLike, atomic_outputs, cannot_write, store_files
+from navrl.outputs import PathLike, atomic_outputs, cannot_write
 from navrl.sim.env import NavSim
 from navrl.sim.robot import ActionMap, ObsLayout
 from navrl.store import Checkpoint, Run, Store
+from navrl.store.urls import store_files
 
 FORMATS = ("onnx", "torchscript", "state-dict")
 SUFFIXES = {"onnx": ".onnx", "torchscript": ".pt", "state-dict": ".state-dict.pt"}

@@ -12,8 +12,8 @@ written beside the target under a temporary name, renamed into place only when c
   targets when the block succeeds; on any exception, KeyboardInterrupt included, they are
   removed and the targets stay as they were. A new file gets the mode a plain ``open()`` gives
   (``0o666 & ~umask``); a replaced file keeps its mode.
-* :func:`store_files` names a SQLite store's files (the database and its -wal, -shm and
-  -journal companions), the usual ``protect``.
+* :func:`navrl.store.urls.store_files` names a SQLite store's files (the database and its
+  -wal, -shm and -journal companions), the usual ``protect``.
 """
 
 from __future__ import annotations
@@ -140,15 +140,6 @@ def _same_file(target: Path, other: PathLike) -> bool:
         return os.path.samefile(target, other)  # also a hard link, another spelling of a mount
     except OSError:  # either does not exist (yet)
         return False
-
-
-def store_files(url: str) -> list[Path]:
-    """A SQLite store's database file and its -wal, -shm and -journal companions (whether they
-    exist or not); [] for an in-memory database or another kind of database
-    (:func:`navrl.store.urls.store_files`, the package's one parser of SQLite URLs)."""
-    from navrl.store.urls import store_files as files_of
-
-    return files_of(url)
 
 
 # --- temporary files renamed into place ----------------------------------------------------

@@ -5,10 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from navrl.config import SimConfig, apply_overrides
+from navrl.config import MAX_RUN_SEED, SimConfig, apply_overrides
 from navrl.evaluate import (
     EVAL_SEED_OFFSET,
-    MAX_RUN_SEED,
     TRAIN_SEEDS_PER_RUN,
     Evaluator,
     eval_seed,

@@ -13,7 +13,8 @@ import pytest
 
 import navrl.outputs
 from navrl.errors import NavrlError
-from navrl.outputs import atomic_output, atomic_outputs, check_output, store_files
+from navrl.outputs import atomic_output, atomic_outputs, check_output
+from navrl.store.urls import store_files
 
 pytestmark = pytest.mark.skipif(os.name != "posix", reason="FIFOs, devices and modes are POSIX")
 

@@ -722,7 +722,9 @@ def future_navrl(tmp_path, monkeypatch):
 
     def install(kind: str) -> None:
         migrations = tmp_path / "future_migrations"
-        shutil.copytree(schema_module.MIGRATIONS_DIR, migrations, ignore=shutil.ignore_patterns("__pycache__"))
+        shutil.copytree(
+            schema_module.MIGRATIONS_DIR, migrations, ignore=shutil.ignore_patterns("__pycache__")
+        )
         header = (
             "import sqlalchemy as sa\nfrom alembic import op\n\n"
             f'revision = "{NEXT}"\ndown_revision = "{SCHEMA_REVISION}"\n'

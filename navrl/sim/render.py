@@ -19,9 +19,9 @@ import numpy as np
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Polygon
 
+from navrl.config import OUTCOMES
 from navrl.errors import NavrlError
 from navrl.outputs import PathLike, atomic_output, cannot_write, check_output
-from navrl.sim.task import OUTCOMES
 from navrl.sim.worlds import Box, Cylinder, World, layout_shapes
 
 if TYPE_CHECKING:

@@ -9,10 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from navrl.config import RunConfig, SimConfig, apply_overrides, parse_overrides
+from navrl.config import OUTCOMES, RunConfig, SimConfig, apply_overrides, parse_overrides
 from navrl.errors import ConfigError
 from navrl.sim.env import NavEnv, make_config
-from navrl.sim.task import OUTCOMES
 
 
 def rollout_config(*, world: str, action: str, overrides: Sequence[str] = ()) -> SimConfig:

@@ -19,8 +19,6 @@ from navrl.config import RewardConfig, SimConfig
 from navrl.errors import ConfigError, NavrlError
 from navrl.sim.worlds import GRID_RESOLUTION_M, World, grid_centers
 
-OUTCOMES = ("success", "collision", "timeout")
-"""How an episode ends; ``info["outcome"]`` is one of these, or None while it runs."""
 START_ATTEMPTS = 20
 """Start cells tried per layout before the layout is redrawn."""
 GOAL_BATCH = 32

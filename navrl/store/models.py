@@ -34,6 +34,8 @@ from sqlalchemy import (
 from sqlalchemy.engine import Dialect
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
+from navrl.config import OUTCOMES
+
 #: Deterministic constraint names, so migrations can name what they alter or drop.
 NAMING_CONVENTION = {
     "ix": "ix_%(column_0_label)s",
@@ -47,7 +49,6 @@ RUN_STATUSES = ("created", "running", "interrupted", "finished", "failed")
 CHECKPOINT_KINDS = ("periodic", "best", "final")
 BLOB_PARTS = ("state", "weights")
 NONFINITE = ("nan", "inf", "-inf")
-OUTCOMES = ("success", "collision", "timeout")
 
 NAME_LENGTH = 128
 METRIC_KEY_LENGTH = 200
