@@ -7,12 +7,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from typer.testing import CliRunner
-
 from navrl import __version__
 from navrl.cli import app
-
-runner = CliRunner()
+from tests.helpers import runner
 
 
 def test_version() -> None:

@@ -12,17 +12,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
 
-from navrl.cli import app
 from navrl.compare import compare, plot
 from navrl.config import RunConfig, apply_overrides, to_dict
 from navrl.errors import NavrlError
 from navrl.evaluate import EvalResult, eval_seed, validation_seed
 from navrl.stats import iqm
 from navrl.store import EpisodeResult, Store
+from tests.helpers import cli
 
-runner = CliRunner()
 EVAL_STEPS = (10_000, 20_000, 30_000)
 
 
@@ -96,11 +94,6 @@ def ablation(store: Store) -> Store:
     for seed, test in zip((1, 2, 3), (17, 18, 20), strict=True):
         add_run(store, seed=seed, curve=(4, 8, 9), test=test)
     return store
-
-
-def cli(*args: str) -> tuple[int, str]:
-    result = runner.invoke(app, list(args))
-    return result.exit_code, result.output
 
 
 def test_groups_are_the_runs_with_the_same_settings_but_the_seed(ablation: Store) -> None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from navrl.config import MAX_RUN_SEED, SimConfig, apply_overrides
@@ -16,20 +15,7 @@ from navrl.evaluate import (
     validation_seed,
     wilson_interval,
 )
-
-
-def heading_policy(layout):
-    """Turn toward the goal: a scripted discrete policy that reaches goals in open rooms."""
-
-    def policy(obs: np.ndarray) -> np.ndarray:
-        s = obs[:, layout.goal_sin]
-        c = obs[:, layout.goal_cos]
-        # actions: 0..4 = full speed with ω = -1, -1/2, 0, 1/2, 1 × ω_max; 5, 6 turn on the spot
-        action = np.where(s > 0.3, 4, np.where(s < -0.3, 0, 2))
-        action = np.where((c < 0) & (s >= 0), 6, np.where((c < 0) & (s < 0), 5, action))
-        return action
-
-    return policy
+from tests.helpers import heading_policy
 
 
 def test_wilson_interval_known_values() -> None:

@@ -13,51 +13,23 @@ import onnxruntime as ort
 import pytest
 import torch
 from gymnasium.utils import seeding
-from typer.testing import CliRunner
 
 import navrl.export
 import navrl.outputs
 from navrl.checkpoints import load_policy_weights, make_learner
-from navrl.cli import app
 from navrl.config import RunConfig, from_dict
 from navrl.export import Parity, policy_from_state_dict
 from navrl.sim.env import NavSim
 from navrl.store import Store
+from tests.helpers import TINY, cli
 
 # torch 2.13 deprecates torch.jit (it still works); the TorchScript format uses it.
 pytestmark = pytest.mark.filterwarnings("ignore:`torch\\.jit:DeprecationWarning")
 
-runner = CliRunner()
 
-TINY = """
-[train]
-eval_every = 400
-eval_episodes = 2
-checkpoint_every = 400
-log_every = 200
-
-[dqn]
-learning_starts = 200
-batch_size = 32
-[dqn.network]
-hidden_sizes = [32, 32]
-
-[td3]
-learning_starts = 200
-batch_size = 32
-[td3.actor]
-hidden_sizes = [32, 32]
-[td3.critic]
-hidden_sizes = [32, 32]
-"""
 RUNS = {"dqn": "dq", "td3": "td"}
 SUFFIX = {"onnx": ".onnx", "torchscript": ".pt", "state-dict": ".pth"}
 V_MAX_MPS, OMEGA_MAX_RADPS = 0.5, 2.0  # the defaults of sim.robot
-
-
-def cli(*args: str) -> tuple[int, str]:
-    result = runner.invoke(app, list(args))
-    return result.exit_code, result.output
 
 
 @pytest.fixture(scope="module")

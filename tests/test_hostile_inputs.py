@@ -18,14 +18,12 @@ from pathlib import Path
 
 import pytest
 import typer
-from typer.testing import CliRunner
 
 from navrl.cli import app
 from navrl.config import build_run_config
 from navrl.errors import ConfigError
 from navrl.store import Store
-
-runner = CliRunner()
+from tests.helpers import cli
 
 TINY = """
 [train]
@@ -41,11 +39,6 @@ batch_size = 16
 [dqn.network]
 hidden_sizes = [16]
 """
-
-
-def cli(*args: str, env: dict[str, str] | None = None) -> tuple[int, str]:
-    result = runner.invoke(app, list(args), env=env)
-    return result.exit_code, result.output
 
 
 def refused(*args: str, needle: str, env: dict[str, str] | None = None) -> str:

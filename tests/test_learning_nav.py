@@ -6,11 +6,9 @@ import json
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
 
 from navrl.cli import app
-
-runner = CliRunner()
+from tests.helpers import runner
 
 
 @pytest.mark.slow

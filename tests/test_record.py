@@ -16,7 +16,7 @@ from navrl.evaluate import eval_seed, evaluate_policy
 from navrl.sim.record import EPISODE_GAP_S, EpisodeTrace, TraceCollector
 from navrl.sim.render import OUTCOME_COLORS
 from navrl.store import Store
-from tests.test_train_cli import FAST, cli
+from tests.helpers import FAST, cli
 
 FOXGLOVE = {
     "/scene": "foxglove.SceneUpdate",
@@ -232,7 +232,7 @@ def test_recording_a_stochastic_evaluation_changes_nothing(runs: dict[str, str],
 
 def test_episodes_are_collected_in_index_order_whichever_robot_ends_first() -> None:
     from navrl.sim import NavEnv
-    from tests.test_evaluate import heading_policy
+    from tests.helpers import heading_policy
 
     cfg = apply_overrides(SimConfig(), {"world": "empty"})
     policy = heading_policy(NavEnv(world="empty").obs_layout)

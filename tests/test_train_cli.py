@@ -12,48 +12,13 @@ from pathlib import Path
 
 import pytest
 import torch
-from typer.testing import CliRunner
 
 from navrl.checkpoints import decode
 from navrl.cli import app
 from navrl.store import Store
+from tests.helpers import cli, runner
 
-runner = CliRunner()
 REPO = Path(__file__).resolve().parents[1]
-
-FAST = """
-[train]
-eval_every = 1000
-eval_episodes = 3
-checkpoint_every = 1000
-log_every = 500
-
-[dqn]
-learning_starts = 500
-batch_size = 32
-[dqn.network]
-hidden_sizes = [64, 64]
-
-[td3]
-learning_starts = 500
-batch_size = 32
-[td3.actor]
-hidden_sizes = [64, 64]
-[td3.critic]
-hidden_sizes = [64, 64]
-"""
-
-
-@pytest.fixture
-def fast(tmp_path: Path) -> Path:
-    path = tmp_path / "fast.toml"
-    path.write_text(FAST)
-    return path
-
-
-def cli(*args: str) -> tuple[int, str]:
-    result = runner.invoke(app, list(args))
-    return result.exit_code, result.output
 
 
 def store_at(tmp_path: Path) -> str:
@@ -361,7 +326,7 @@ def _checkpoints(db: str) -> int:
 def test_ctrl_c_checkpoints_marks_interrupted_and_resume_continues(tmp_path: Path, fast: Path, sig) -> None:
     db = store_at(tmp_path)
     proc = _spawn_training(db, fast, "--set", "train.checkpoint_every=100000")
-    _wait_for(lambda: Store.open(db).get_run(1).steps_done >= 0 and _metric_rows(db) > 0, proc)
+    _wait_for(lambda: Store.open(db).get_run(1).status == "running" and _metric_rows(db) > 0, proc)
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
