@@ -353,68 +353,15 @@ EnvsOpt = Annotated[
 
 
 def _open_store(url: str | None, *, create: bool = False):
-    """The store; only the commands that make runs (``create``) bring a new SQLite file into being,
-    so that a mistyped path or a command run in the wrong folder leaves no empty store behind.
-    An in-memory database is refused: what a command stores there would vanish with it."""
-    from navrl.store import Store, resolve_store_url
-    from navrl.store.urls import is_sqlite, sqlite_path
+    from navrl.runs import open_store
 
-    resolved = resolve_store_url(url)
-    path = sqlite_path(resolved)
-    if is_sqlite(resolved) and path is None:
-        raise NavrlError(
-            f"store {resolved} is an in-memory database: everything this command stores would vanish "
-            "when it ends; give a file (--store runs.db) or a server URL"
-        )
-    if not create and path is not None and not path.exists():
-        raise NavrlError(
-            f"no store at {path}: `navrl train` creates one (or name another: --store, $NAVRL_STORE)"
-        )
-    return Store.open(resolved)
+    return open_store(url, create=create)
 
 
-def _create(store, *, algo, world, steps, seed, name, config_file, overrides, envs):
-    from navrl.config import build_run_config, to_dict
+def _create(store, **options):
+    from navrl.runs import create_run
 
-    options = {
-        key: value
-        for key, value in (
-            ("algo", algo),
-            ("sim.world", world),
-            ("train.steps", steps),
-            ("train.seed", seed),
-            ("train.envs", envs),
-        )
-        if value is not None
-    }
-    cfg = build_run_config(
-        file=None if config_file is None else str(config_file), options=options, overrides=overrides or []
-    )
-    from navrl.config import apply_overrides
-    from navrl.sim.task import check_task_fits
-    from navrl.sim.worlds import WORLDS, get_world
-
-    # A world that is unknown, or too small for the task, fails before the run is stored;
-    # so does a mirror the sensor or the action table cannot have.
-    check_task_fits(cfg.sim, get_world(cfg.sim.world))
-    from navrl.checkpoints import check_memory
-    from navrl.sim.robot import ObsLayout
-
-    check_memory(cfg, ObsLayout.of(cfg.sim).size)
-    if cfg.train.mirror:
-        from navrl.sim.robot import mirror_symmetry
-
-        mirror_symmetry(cfg.sim)
-    if cfg.sim.world not in WORLDS:  # a world file: kept by absolute path, for commands run elsewhere
-        cfg = apply_overrides(cfg, {"sim.world": str(Path(cfg.sim.world).resolve())})
-    return store.create_run(
-        algo=cfg.algo,
-        world=cfg.sim.world,
-        config=to_dict(cfg),
-        seed=cfg.train.seed,
-        steps_planned=cfg.train.steps,
-        name=name,
-    )
+    return create_run(store, **options)
 
 
 def _announce(run, as_json: bool) -> None:
@@ -462,9 +409,10 @@ def _train_run(st, run, *, resume: bool, as_json: bool, steps: int | None = None
     """Train ``run`` with a progress bar; exit 130 when interrupted."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from navrl.train import INTERRUPTED_EXIT_CODE, prepare, stop_on_signals
+    from navrl.runs import start_training, train
+    from navrl.train import INTERRUPTED_EXIT_CODE, stop_on_signals
 
-    trainer = prepare(st, run, resume=resume, steps=steps)
+    trainer = start_training(st, run, resume=resume, steps=steps)
     run = trainer.run
     _announce(run, as_json)
     bar = Progress(
@@ -484,18 +432,8 @@ def _train_run(st, run, *, resume: bool, as_json: bool, steps: int | None = None
         bar.update(task, completed=p.step, sps=p.sps, success=success)
 
     trainer.on_progress = show
-    try:
-        with bar, stop_on_signals() as stop:
-            result = trainer.train(stop)
-    except BaseException as exc:
-        from navrl.store import RunOwnedError
-
-        if not isinstance(exc, RunOwnedError):  # a run another process took over is not ours to mark
-            with suppress(NavrlError):  # already marked (a diverged run), or the store is unwritable
-                st.update_status(run.id, "failed")
-        raise
-    finally:
-        trainer.close()
+    with bar, stop_on_signals() as stop:
+        result = train(trainer, stop)
     if result.status == "interrupted":
         err_console.print(
             f"interrupted at {result.step:,} steps; checkpoint saved. Continue with: navrl resume {run.id}",

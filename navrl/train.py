@@ -37,8 +37,7 @@ from navrl.learners.mirror import Mirror
 from navrl.learners.state import global_rng_state, set_global_rng_state
 from navrl.sim.env import VecNavEnv
 from navrl.sim.robot import mirror_symmetry
-from navrl.store import LEASE_RENEW_S, Checkpoint, Run, RunOwnedError, Store
-from navrl.store.lease import owned_elsewhere
+from navrl.store import LEASE_RENEW_S, Checkpoint, Run, Store
 
 INTERRUPTED_EXIT_CODE = 130
 """Exit code of a run stopped by Ctrl-C or SIGTERM (128 + SIGINT), as shells expect."""
@@ -456,55 +455,3 @@ class Trainer:
     def close(self) -> None:
         self.env.close()
         self.evaluator.close()
-
-
-def prepare(store: Store, run: Run, *, resume: bool, steps: int | None = None) -> Trainer:
-    """A Trainer positioned where ``run`` should continue, holding the run's lease.
-
-    ``steps`` extends the plan (``navrl resume --steps``). The run is claimed first (its
-    status becomes `running` in the transaction that checks no live process owns it); if
-    the checkpoint cannot be loaded the claim is given back and nothing else was changed —
-    the plan, the metrics and the checkpoints stay as they were.
-    """
-    planned = run.steps_planned if steps is None else steps
-    owned = owned_elsewhere(run, "resume" if resume else "train")
-    if owned is not None:  # checked again, atomically, when the run is claimed below
-        raise RunOwnedError(owned)
-    if steps is not None and steps <= run.steps_done:
-        raise NavrlError(f"run {run.id} ({run.name}) has done {run.steps_done:,} steps; --steps must be more")
-    if run.damaged:
-        raise NavrlError(f"run {run.id} ({run.name}) cannot train: {run.damaged}")
-    if not resume and run.status != "created":
-        more = " --steps N` to train it further" if run.status == "finished" else "`"
-        raise NavrlError(
-            f"run {run.id} ({run.name}) has already trained ({run.status}); use `navrl resume {run.id}{more}"
-        )
-    if resume and run.status == "created":
-        raise NavrlError(f"run {run.id} ({run.name}) has not started; train it with `navrl train {run.id}`")
-    if run.status == "finished" and run.steps_done >= planned:
-        raise NavrlError(
-            f"run {run.id} ({run.name}) finished at {run.steps_done:,} steps; to train it further: "
-            f"`navrl resume {run.id} --steps N` with N more than {run.steps_done:,}"
-        )
-    previous = run.status
-    run = store.update_status(run.id, "running")  # the lease; refused while another process owns it
-    try:
-        checkpoint = store.latest_checkpoint(run.id)
-        trainer = Trainer(store, run)
-        try:
-            if checkpoint is None:
-                trainer.start_fresh()
-            else:
-                trainer.load(checkpoint)
-        except BaseException:
-            trainer.close()
-            raise
-    except BaseException:
-        # Give the run back as it was (a killed owner's run is what it is: interrupted).
-        store.update_status(run.id, "interrupted" if previous == "running" else previous)
-        raise
-    if steps is not None:
-        run = store.update_run(run.id, steps_planned=steps)
-    # Forget what was recorded after the checkpoint (a crash may have flushed metrics past it).
-    trainer.run = store.rewind(run.id, 0 if checkpoint is None else checkpoint.step)
-    return trainer

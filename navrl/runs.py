@@ -1,0 +1,169 @@
+"""The run service: what creating, training and resuming a run means, whoever asks.
+
+The CLI and Python callers use the same functions: :func:`open_store` (only a command that
+makes runs brings a new SQLite file into being), :func:`create_run` (a config from defaults,
+a file, options and ``--set``, checked against the world, the machine and the mirror before
+the run is stored), :func:`start_training` (the guards and the lease: a Trainer positioned
+where the run continues) and :func:`train` (the loop, and the `failed` status when it
+raises).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from contextlib import suppress
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from navrl.errors import NavrlError
+from navrl.store import Run, RunOwnedError, Store, resolve_store_url
+from navrl.store.lease import owned_elsewhere
+from navrl.store.urls import is_sqlite, sqlite_path
+
+if TYPE_CHECKING:  # the training modules import torch: only the functions that train load them
+    from navrl.train import StopFlag, Trainer, TrainResult
+
+
+def open_store(url: str | None, *, create: bool = False) -> Store:
+    """The store; only the commands that make runs (``create``) bring a new SQLite file into being,
+    so that a mistyped path or a command run in the wrong folder leaves no empty store behind.
+    An in-memory database is refused: what a command stores there would vanish with it."""
+    resolved = resolve_store_url(url)
+    path = sqlite_path(resolved)
+    if is_sqlite(resolved) and path is None:
+        raise NavrlError(
+            f"store {resolved} is an in-memory database: everything this command stores would vanish "
+            "when it ends; give a file (--store runs.db) or a server URL"
+        )
+    if not create and path is not None and not path.exists():
+        raise NavrlError(
+            f"no store at {path}: `navrl train` creates one (or name another: --store, $NAVRL_STORE)"
+        )
+    return Store.open(resolved)
+
+
+def create_run(
+    store: Store,
+    *,
+    algo: str | None = None,
+    world: str | None = None,
+    steps: int | None = None,
+    seed: int | None = None,
+    name: str | None = None,
+    config_file: str | Path | None = None,
+    overrides: Iterable[str] | None = None,
+    envs: int | None = None,
+) -> Run:
+    """Store a new run (status `created`): defaults < ``config_file`` < the named options <
+    ``overrides`` (``key=value``). A world that is unknown or too small for the task, a
+    learner larger than this machine's memory, or a mirror the sensor or the action table
+    cannot have fails before anything is stored."""
+    from navrl.config import build_run_config, to_dict
+
+    options = {
+        key: value
+        for key, value in (
+            ("algo", algo),
+            ("sim.world", world),
+            ("train.steps", steps),
+            ("train.seed", seed),
+            ("train.envs", envs),
+        )
+        if value is not None
+    }
+    cfg = build_run_config(
+        file=None if config_file is None else str(config_file), options=options, overrides=overrides or []
+    )
+    from navrl.config import apply_overrides
+    from navrl.sim.task import check_task_fits
+    from navrl.sim.worlds import WORLDS, get_world
+
+    # A world that is unknown, or too small for the task, fails before the run is stored;
+    # so does a mirror the sensor or the action table cannot have.
+    check_task_fits(cfg.sim, get_world(cfg.sim.world))
+    from navrl.checkpoints import check_memory
+    from navrl.sim.robot import ObsLayout
+
+    check_memory(cfg, ObsLayout.of(cfg.sim).size)
+    if cfg.train.mirror:
+        from navrl.sim.robot import mirror_symmetry
+
+        mirror_symmetry(cfg.sim)
+    if cfg.sim.world not in WORLDS:  # a world file: kept by absolute path, for commands run elsewhere
+        cfg = apply_overrides(cfg, {"sim.world": str(Path(cfg.sim.world).resolve())})
+    return store.create_run(
+        algo=cfg.algo,
+        world=cfg.sim.world,
+        config=to_dict(cfg),
+        seed=cfg.train.seed,
+        steps_planned=cfg.train.steps,
+        name=name,
+    )
+
+
+def start_training(store: Store, run: Run, *, resume: bool, steps: int | None = None) -> Trainer:
+    """A Trainer positioned where ``run`` should continue, holding the run's lease.
+
+    ``steps`` extends the plan (``navrl resume --steps``). The run is claimed first (its
+    status becomes `running` in the transaction that checks no live process owns it); if
+    the checkpoint cannot be loaded the claim is given back and nothing else was changed —
+    the plan, the metrics and the checkpoints stay as they were.
+    """
+    from navrl.train import Trainer
+
+    planned = run.steps_planned if steps is None else steps
+    owned = owned_elsewhere(run, "resume" if resume else "train")
+    if owned is not None:  # checked again, atomically, when the run is claimed below
+        raise RunOwnedError(owned)
+    if steps is not None and steps <= run.steps_done:
+        raise NavrlError(f"run {run.id} ({run.name}) has done {run.steps_done:,} steps; --steps must be more")
+    if run.damaged:
+        raise NavrlError(f"run {run.id} ({run.name}) cannot train: {run.damaged}")
+    if not resume and run.status != "created":
+        more = " --steps N` to train it further" if run.status == "finished" else "`"
+        raise NavrlError(
+            f"run {run.id} ({run.name}) has already trained ({run.status}); use `navrl resume {run.id}{more}"
+        )
+    if resume and run.status == "created":
+        raise NavrlError(f"run {run.id} ({run.name}) has not started; train it with `navrl train {run.id}`")
+    if run.status == "finished" and run.steps_done >= planned:
+        raise NavrlError(
+            f"run {run.id} ({run.name}) finished at {run.steps_done:,} steps; to train it further: "
+            f"`navrl resume {run.id} --steps N` with N more than {run.steps_done:,}"
+        )
+    previous = run.status
+    run = store.update_status(run.id, "running")  # the lease; refused while another process owns it
+    try:
+        checkpoint = store.latest_checkpoint(run.id)
+        trainer = Trainer(store, run)
+        try:
+            if checkpoint is None:
+                trainer.start_fresh()
+            else:
+                trainer.load(checkpoint)
+        except BaseException:
+            trainer.close()
+            raise
+    except BaseException:
+        # Give the run back as it was (a killed owner's run is what it is: interrupted).
+        store.update_status(run.id, "interrupted" if previous == "running" else previous)
+        raise
+    if steps is not None:
+        run = store.update_run(run.id, steps_planned=steps)
+    # Forget what was recorded after the checkpoint (a crash may have flushed metrics past it).
+    trainer.run = store.rewind(run.id, 0 if checkpoint is None else checkpoint.step)
+    return trainer
+
+
+def train(trainer: Trainer, stop: StopFlag | None = None) -> TrainResult:
+    """Run ``trainer`` to its planned steps (or until ``stop``); closes it. Any error marks the
+    run `failed` — unless another process took the run over, which is then not ours to mark."""
+    try:
+        return trainer.train(stop)
+    except BaseException as exc:
+        if not isinstance(exc, RunOwnedError):
+            with suppress(NavrlError):  # already marked (a diverged run), or the store is unwritable
+                trainer.store.update_status(trainer.run.id, "failed")
+        raise
+    finally:
+        trainer.close()
