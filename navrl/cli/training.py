@@ -1,0 +1,194 @@
+"""navrl create, train and resume."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+from rich.markup import escape
+
+from navrl.cli.app import (
+    AlgoOpt,
+    ConfigOpt,
+    EnvsOpt,
+    JsonOpt,
+    NameOpt,
+    RunArg,
+    SeedOpt,
+    SetOpt,
+    StepsOpt,
+    StoreOpt,
+    WorldOpt,
+    _create,
+    _open_store,
+    app,
+    console,
+    err_console,
+    print_json,
+    user_errors,
+)
+from navrl.cli.views import print_evaluation
+from navrl.errors import NavrlError
+
+
+def _announce(run, as_json: bool) -> None:
+    if not as_json:
+        console.print(
+            f"run [bold]{run.id}[/] ([bold]{escape(run.name)}[/]): {run.algo} in {escape(run.world)}, "
+            f"{run.steps_planned:,} steps, seed {run.seed}",
+            highlight=False,
+        )
+
+
+@app.command()
+def create(
+    algo: AlgoOpt = None,
+    world: WorldOpt = None,
+    steps: StepsOpt = None,
+    seed: SeedOpt = None,
+    name: NameOpt = None,
+    config: ConfigOpt = None,
+    overrides: SetOpt = None,
+    envs: EnvsOpt = None,
+    store: StoreOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Create a run (config: defaults < --config file < --set) without training it."""
+    with user_errors(), _open_store(store, create=True) as st:
+        run = _create(
+            st,
+            algo=algo,
+            world=world,
+            steps=steps,
+            seed=seed,
+            name=name,
+            config_file=config,
+            overrides=overrides,
+            envs=envs,
+        )
+    if as_json:
+        print_json({"id": run.id, "name": run.name, "status": run.status})
+    else:
+        _announce(run, False)
+
+
+def _train_run(st, run, *, resume: bool, as_json: bool, steps: int | None = None) -> None:
+    """Train ``run`` with a progress bar; exit 130 when interrupted."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from navrl.runs import start_training, train
+    from navrl.train import INTERRUPTED_EXIT_CODE, stop_on_signals
+
+    trainer = start_training(st, run, resume=resume, steps=steps)
+    run = trainer.run
+    _announce(run, as_json)
+    bar = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(bar_width=24),
+        TextColumn("{task.completed:,}/{task.total:,}"),
+        TextColumn("{task.fields[sps]:,.0f} sps"),
+        TextColumn("eval {task.fields[success]}"),
+        TimeRemainingColumn(),
+        console=err_console,
+        disable=as_json,
+    )
+    task = bar.add_task(run.name, total=run.steps_planned, completed=trainer.loop.step, sps=0.0, success="-")
+
+    def show(p) -> None:
+        success = "-" if p.last_success is None else f"{p.last_success:.0%}"
+        bar.update(task, completed=p.step, sps=p.sps, success=success)
+
+    trainer.on_progress = show
+    with bar, stop_on_signals() as stop:
+        result = train(trainer, stop)
+    if result.status == "interrupted":
+        err_console.print(
+            f"interrupted at {result.step:,} steps; checkpoint saved. Continue with: navrl resume {run.id}",
+            highlight=False,
+        )
+        if as_json:
+            print_json({"id": run.id, "name": run.name, "status": result.status, "step": result.step})
+        raise typer.Exit(INTERRUPTED_EXIT_CODE)
+    summary = None if result.evaluation is None else result.evaluation.to_dict()
+    if as_json:
+        print_json(
+            {
+                "id": run.id,
+                "name": run.name,
+                "status": result.status,
+                "step": result.step,
+                "wall_s": result.wall_s,
+                "stopped_early": result.stopped_early,
+                "evaluation": summary,
+            }
+        )
+        return
+    console.print(f"finished {result.step:,} steps in {result.wall_s:.0f} s")
+    if result.stopped_early:
+        tc = trainer.cfg.train
+        console.print(
+            f"stopped early: validation success {sum(trainer.loop.recent_success) / tc.stop_window:.0%} "
+            f"over the last {tc.stop_window} evaluations reached train.stop_at_success "
+            f"({tc.stop_at_success:.0%})",
+            highlight=False,
+        )
+    if result.evaluation is not None:
+        print_evaluation(
+            result.evaluation.to_dict(),
+            title=f"validation at {result.step:,} steps (navrl eval {run.id} reports on test episodes)",
+        )
+
+
+@app.command()
+def train(
+    run_ref: Annotated[
+        str | None, typer.Argument(metavar="[RUN]", help="Train this created run instead.")
+    ] = None,
+    algo: AlgoOpt = None,
+    world: WorldOpt = None,
+    steps: StepsOpt = None,
+    seed: SeedOpt = None,
+    name: NameOpt = None,
+    config: ConfigOpt = None,
+    overrides: SetOpt = None,
+    envs: EnvsOpt = None,
+    store: StoreOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Create a run and train it (or train a run made by `navrl create`). Ctrl-C checkpoints."""
+    with user_errors(), _open_store(store, create=True) as st:
+        if run_ref is not None:
+            given = [algo, world, steps, seed, name, config, overrides, envs]
+            if any(v is not None for v in given):
+                raise NavrlError(
+                    "settings apply when a run is created; `navrl train RUN` trains it as created"
+                )
+            run = st.get_run(run_ref)
+        else:
+            run = _create(
+                st,
+                algo=algo,
+                world=world,
+                steps=steps,
+                seed=seed,
+                name=name,
+                config_file=config,
+                overrides=overrides,
+                envs=envs,
+            )
+        _train_run(st, run, resume=False, as_json=as_json)
+
+
+@app.command()
+def resume(
+    run_ref: RunArg,
+    steps: Annotated[
+        int | None, typer.Option("--steps", min=1, help="Train to this many steps in all (extends the plan).")
+    ] = None,
+    store: StoreOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Continue a run exactly where its latest checkpoint left it."""
+    with user_errors(), _open_store(store) as st:
+        run = st.get_run(run_ref)
+        _train_run(st, run, resume=True, as_json=as_json, steps=steps)
