@@ -18,10 +18,8 @@ import torch
 
 from navrl.config import RunConfig, from_dict
 from navrl.errors import ConfigError, NavrlError
-from navrl.learners import DQN, TD3
 from navrl.learners.mirror import Mirror
-
-Learner = DQN | TD3
+from navrl.learners.registry import Learner, algorithm, algorithm_of
 
 
 def run_config(run: Any) -> RunConfig:
@@ -43,8 +41,9 @@ def check_memory(cfg: RunConfig, observation_size: int, n_actions: int = 2) -> N
     wide to allocate."""
     import os
 
-    learner = cfg.dqn if cfg.algo == "dqn" else cfg.td3
-    nets = [cfg.dqn.network] if cfg.algo == "dqn" else [cfg.td3.actor, cfg.td3.critic, cfg.td3.critic]
+    algo = algorithm(cfg.algo)
+    learner = algo.settings(cfg)
+    nets = algo.networks(learner)
     parameters = 0
     for net in nets:
         widths = [observation_size + 2, *net.sizes, n_actions]
@@ -53,7 +52,7 @@ def check_memory(cfg: RunConfig, observation_size: int, n_actions: int = 2) -> N
     needed = parameters * 4 * 6
     what = f"networks of {parameters:,} parameters"
     if learner.replay.enabled:
-        row_bytes = (2 * observation_size + 4) * 4 + (8 if cfg.algo == "dqn" else 4 * 2)
+        row_bytes = (2 * observation_size + 4) * 4 + (8 if algo.action == "discrete" else 4 * n_actions)
         if learner.replay.prioritized.enabled:
             row_bytes += 4 * 8  # the sum and min trees: float64 leaves and their parents
         needed += learner.replay.capacity * row_bytes
@@ -73,9 +72,7 @@ def make_learner(
 ) -> Learner:
     """The run's learner for these spaces, seeded from the run seed; ``mirror``: the env's
     symmetry, to learn from mirrored batches (training only)."""
-    if cfg.algo == "dqn":
-        return DQN(cfg.dqn, observation_space, action_space, seed=cfg.train.seed, mirror=mirror)
-    return TD3(cfg.td3, observation_space, action_space, seed=cfg.train.seed, mirror=mirror)
+    return algorithm(cfg.algo).build(cfg, observation_space, action_space, mirror=mirror)
 
 
 def to_tensors(tree: Any) -> Any:
@@ -115,14 +112,14 @@ def decode(blob: bytes, what: str = "checkpoint") -> dict[str, Any]:
 
 def policy_weights(learner: Learner) -> bytes:
     """The deployable part of a checkpoint: the policy network's weights."""
-    algo = "dqn" if isinstance(learner, DQN) else "td3"
+    algo = algorithm_of(learner).name
     return encode({"format": "navrl-policy-1", "algo": algo, "policy": learner.policy.state_dict()})
 
 
 def load_policy_weights(learner: Learner, blob: bytes) -> None:
     """Put the weights saved by :func:`policy_weights` into ``learner``'s policy network."""
     data = decode(blob, "policy weights")
-    algo = "dqn" if isinstance(learner, DQN) else "td3"
+    algo = algorithm_of(learner).name
     if data.get("format") != "navrl-policy-1" or data.get("algo") != algo:
         raise NavrlError(f"the checkpoint holds no {algo} policy weights")
     try:

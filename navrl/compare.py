@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from navrl.config import flatten, parse_value
+from navrl.config import ALGORITHM_ACTIONS, flatten, parse_value
 from navrl.errors import NavrlError
 from navrl.evaluate import EVAL_SEED_OFFSET, VALIDATION_SEED_OFFSET, validation_seed
 from navrl.stats import Improvement, bootstrap_ci, iqm, mean_se, probability_of_improvement
@@ -58,7 +58,7 @@ MAX_PAIR_GROUPS = 20
 def run_settings(run: Run) -> dict[str, Any]:
     """A run's settings as dotted keys, without the section of the algorithm it does not use
     (a TD3 run's ``dqn.*`` keys are defaults nobody chose: they neither match nor differ)."""
-    unused = "td3." if run.algo == "dqn" else "dqn."
+    unused = tuple(f"{name}." for name in ALGORITHM_ACTIONS if name != run.algo)
     return {k: v for k, v in flatten(run.config).items() if not k.startswith(unused)}
 
 

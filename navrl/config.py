@@ -825,6 +825,10 @@ class TrainConfig:
         require(self.stop_window >= 1, "stop_window", f"must be >= 1, got {self.stop_window}")
 
 
+ALGORITHM_ACTIONS = {"dqn": "discrete", "td3": "continuous"}
+"""The algorithms (each a config section of its name) and the actions each needs; the learners
+behind them are declared in :mod:`navrl.learners.registry` (a test keeps the two in step)."""
+
 MAX_ENVS = 1024
 """Most robots one run trains side by side (each has its own tile of the pybullet world)."""
 
@@ -875,8 +879,9 @@ class RunConfig:
     """Length, seeds and the cadence of evaluation, checkpoints and logs."""
 
     def __post_init__(self) -> None:
-        require(self.algo in ("dqn", "td3"), "algo", f"must be 'dqn' or 'td3', got {self.algo!r}")
-        needed = "discrete" if self.algo == "dqn" else "continuous"
+        known = ", ".join(repr(a) for a in ALGORITHM_ACTIONS)
+        require(self.algo in ALGORITHM_ACTIONS, "algo", f"must be one of {known}, got {self.algo!r}")
+        needed = ALGORITHM_ACTIONS[self.algo]
         require(
             self.sim.action == needed,
             "sim.action",
@@ -942,7 +947,7 @@ def build_run_config(
         _set_dotted(data, dotted, value)
     explicit_action = "action" in from_file.get("sim", {}) or "sim.action" in pairs
     if not explicit_action:
-        data["sim"]["action"] = "continuous" if data.get("algo") == "td3" else "discrete"
+        data["sim"]["action"] = ALGORITHM_ACTIONS.get(data.get("algo"), "discrete")
     _let_presets_replace_default_widths(data, from_file, pairs)
     return from_dict(RunConfig, data)
 

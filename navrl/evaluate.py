@@ -309,9 +309,9 @@ class CheckpointPolicy:
     @property
     def extras(self) -> dict[str, str]:
         """The policy outputs :meth:`policy` adds with ``explain=True`` (name -> description)."""
-        if self.config.algo == "dqn":
-            return {"q_values": "Q(s, a) of every discrete action (index = action)"}
-        return {"actor_output": "The actor's tanh output in [-1, 1]^2 (before exploration noise)"}
+        from navrl.learners.registry import algorithm
+
+        return dict(algorithm(self.config.algo).explain)
 
     def policy(self, *, explain: bool = False) -> Policy:
         """The acting function; ``explain`` adds :attr:`extras` to each step (one more forward

@@ -48,10 +48,10 @@ from torch import nn
 
 from navrl import __version__
 from navrl.checkpoints import Learner, load_policy, policy_checkpoint, run_config
-from navrl.config import NetworkConfig, RunConfig, from_dict, to_dict
+from navrl.config import ALGORITHM_ACTIONS, NetworkConfig, RunConfig, from_dict, to_dict
 from navrl.errors import NavrlError
-from navrl.learners import DQN
 from navrl.learners.networks import actor_network, q_network
+from navrl.learners.registry import algorithm, algorithm_of
 from navrl.outputs import PathLike, atomic_outputs, cannot_write
 from navrl.sim.env import NavSim
 from navrl.sim.robot import ActionMap, ObsLayout
@@ -163,7 +163,7 @@ def command_policy(learner: Learner, actions: ActionMap, layout: ObsLayout) -> n
     before it and the env's action mapping after it."""
     policy = copy.deepcopy(learner.policy).cpu()
     lidar = _lidar_slots(layout)
-    if isinstance(learner, DQN):
+    if algorithm_of(learner).action == "discrete":
         module: nn.Module = DiscreteCommandPolicy(policy, torch.tensor(actions.table()), lidar=lidar)
     else:
         module = ContinuousCommandPolicy(
@@ -176,8 +176,13 @@ def command_policy(learner: Learner, actions: ActionMap, layout: ObsLayout) -> n
     return module.eval().requires_grad_(False)
 
 
+def _discrete(algo: str) -> bool:
+    """Whether ``algo`` acts with discrete actions (what the export's head and outputs follow)."""
+    return ALGORITHM_ACTIONS[algo] == "discrete"
+
+
 def output_names(algo: str) -> tuple[str, ...]:
-    return DISCRETE_OUTPUTS if algo == "dqn" else CONTINUOUS_OUTPUTS
+    return DISCRETE_OUTPUTS if _discrete(algo) else CONTINUOUS_OUTPUTS
 
 
 # --- writing and loading back each format -----------------------------------------------
@@ -239,15 +244,13 @@ def state_dict_payload(
         "output_names": list(output_names(cfg.algo)),
         "state_dict": {k: v.detach().clone() for k, v in module.state_dict().items()},
     }
-    if cfg.algo == "dqn":
-        payload |= {
-            "network": to_dict(cfg.dqn.network),
-            "dueling": cfg.dqn.dueling,
-            "n_actions": int(actions.space.n),
-        }
+    algo = algorithm(cfg.algo)
+    settings = algo.settings(cfg)
+    payload["network"] = to_dict(algo.policy_network(settings))
+    if algo.action == "discrete":
+        payload |= {"dueling": bool(getattr(settings, "dueling", False)), "n_actions": int(actions.space.n)}
     else:
         payload |= {
-            "network": to_dict(cfg.td3.actor),
             "v_min_mps": actions.v_min,
             "v_max_mps": actions.v_max,
             "omega_max_radps": actions.w_max,
@@ -264,7 +267,7 @@ def policy_from_state_dict(payload: dict[str, Any]) -> nn.Module:
     start, stop = payload.get("lidar", (0, 0))  # files written before navrl sanitised the lidar: none
     lidar = (int(start), int(stop))
     module: nn.Module
-    if payload["algo"] == "dqn":
+    if _discrete(payload["algo"]):
         n_actions = int(payload["n_actions"])
         q_net = q_network(obs_size, n_actions, network, dueling=bool(payload["dueling"]))
         module = DiscreteCommandPolicy(q_net, torch.zeros(n_actions, 2), lidar=lidar)
@@ -427,7 +430,7 @@ def reference_outputs(learner: Learner, actions: ActionMap, obs_BO: np.ndarray) 
     with torch.inference_mode():
         raw = learner.policy(torch.from_numpy(obs_BO)).cpu().numpy()
     out = {"command": np.stack((v_B, omega_B), axis=1), "raw": raw}
-    if isinstance(learner, DQN):
+    if algorithm_of(learner).action == "discrete":
         out["action"] = env_action
     return out
 
@@ -436,7 +439,7 @@ def check_parity(runner: Runner, learner: Learner, actions: ActionMap, obs_BO: n
     """Run the exported model and the reference on the same observations and compare."""
     ref = reference_outputs(learner, actions, obs_BO)
     got = runner(obs_BO)
-    discrete = isinstance(learner, DQN)
+    discrete = algorithm_of(learner).action == "discrete"
     identical = None
     if discrete:
         same = np.asarray(got["action"]).reshape(-1) == ref["action"]
@@ -507,7 +510,7 @@ def _io_spec(algo: str, obs_size: int, n_actions: int) -> tuple[list[dict], list
         "shape": ["batch", 2],
         "meaning": "[v_mps, omega_radps]: linear (m/s) and angular (rad/s, CCW) velocity",
     }
-    if algo == "dqn":
+    if _discrete(algo):
         outputs = [
             command,
             {"name": "action", "dtype": "int64", "shape": ["batch"], "meaning": "greedy action index"},
@@ -541,7 +544,7 @@ def _observation_spec(sim: NavSim) -> dict[str, Any]:
 
 
 def _action_spec(algo: str, actions: ActionMap) -> dict[str, Any]:
-    if algo == "dqn":
+    if _discrete(algo):
         return {
             "kind": "discrete",
             "command": f"command = table[argmax(q_values)]; {COMMAND_INVALID_OUTPUT}",

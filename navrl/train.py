@@ -34,6 +34,7 @@ from navrl.checkpoints import (
 from navrl.errors import NavrlError
 from navrl.evaluate import EvalResult, Evaluator, train_seed, validation_seed
 from navrl.learners.mirror import Mirror
+from navrl.learners.registry import algorithm
 from navrl.learners.state import global_rng_state, set_global_rng_state
 from navrl.sim.env import VecNavEnv
 from navrl.sim.robot import mirror_symmetry
@@ -427,7 +428,7 @@ class Trainer:
         latest = self.store.latest_checkpoint(run.id)
         self.store.update_run(run.id, notes=f"{run.notes}\n{note}" if run.notes else note)
         self.store.update_status(run.id, "failed")
-        lr = "dqn.lr" if self.cfg.algo == "dqn" else "td3.actor_lr / td3.critic_lr"
+        lr = algorithm(self.cfg.algo).step_size_keys
         kept = (
             "no checkpoint was saved"
             if latest is None

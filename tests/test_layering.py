@@ -83,3 +83,24 @@ def test_the_check_sees_lazy_and_type_checking_imports(tmp_path: Path) -> None:
         "def f():\n    import navrl.train\n    from navrl.learners.dqn import DQN\n"
     )
     assert imports_of(source) == {"navrl.store", "navrl.train", "navrl.learners.dqn"}
+
+
+def test_the_registry_declares_every_algorithm_the_config_knows() -> None:
+    from navrl.config import ALGORITHM_ACTIONS
+    from navrl.learners.registry import ALGORITHMS
+
+    assert {name: a.action for name, a in ALGORITHMS.items()} == ALGORITHM_ACTIONS
+
+
+def test_only_the_registry_branches_on_the_algorithm() -> None:
+    import re
+
+    branch = re.compile(r"algo == |algo != |isinstance\(.*\b(DQN|TD3)\)")
+    found = [
+        f"{path.relative_to(PACKAGE)}:{n}"
+        for path in PACKAGE.rglob("*.py")
+        if path.name != "registry.py"
+        for n, line in enumerate(path.read_text().splitlines(), 1)
+        if branch.search(line)
+    ]
+    assert not found, found

@@ -9,28 +9,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 
-
-class Learner(Protocol):
-    step: int
-
-    def act(self, obs_BO: np.ndarray, explore: bool = True) -> np.ndarray: ...
-
-    def observe(
-        self,
-        obs: np.ndarray,
-        action: np.ndarray,
-        reward: np.ndarray,
-        next_obs: np.ndarray,
-        terminated: np.ndarray,
-        truncated: np.ndarray,
-    ) -> None: ...
-
-    def update(self) -> dict[str, float]: ...
+if TYPE_CHECKING:
+    from navrl.learners.registry import Learner
 
 
 class GymCollector:

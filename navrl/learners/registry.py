@@ -1,0 +1,130 @@
+"""The algorithms navrl trains, declared once: the rest of navrl asks the registry instead of
+branching on the algorithm's name.
+
+An :class:`Algorithm` says which learner class it builds from which section of the run
+config, what kind of actions it takes, the networks it trains (for the memory check), the
+network of its deployable policy, the settings that set its step sizes, and the extra
+outputs an explained step shows. Adding an algorithm is one learner module and one entry in
+:data:`ALGORITHMS` (plus its config section).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Literal, Protocol
+
+import gymnasium as gym
+import numpy as np
+from torch import nn
+
+from navrl.config import NetworkConfig, RunConfig
+from navrl.errors import ConfigError
+from navrl.learners.dqn import DQN
+from navrl.learners.mirror import Mirror
+from navrl.learners.td3 import TD3
+
+
+class Learner(Protocol):
+    """What every learner offers the training loop, evaluation and export."""
+
+    step: int
+    policy: nn.Module
+    """The deterministic policy network: Q-values (discrete) or the actor's output (continuous)."""
+
+    def act(self, obs_BO: np.ndarray, explore: bool = True) -> np.ndarray: ...
+
+    def observe(
+        self,
+        obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        next_obs: np.ndarray,
+        terminated: np.ndarray,
+        truncated: np.ndarray,
+    ) -> None: ...
+
+    def update(self) -> dict[str, float]: ...
+
+    def state(self) -> dict[str, Any]: ...
+
+    def load_state(self, state: dict[str, Any]) -> None: ...
+
+
+@dataclass(frozen=True)
+class Algorithm:
+    """One learning algorithm as navrl knows it."""
+
+    name: str
+    """The value of ``algo`` and the name of its config section (``dqn``)."""
+    action: Literal["discrete", "continuous"]
+    """The action space it needs (``sim.action``)."""
+    learner: type
+    """Built as ``learner(settings, observation_space, action_space, seed=, mirror=)``."""
+    networks: Callable[[Any], tuple[NetworkConfig, ...]]
+    """Every network it trains, from its settings (the memory check counts their parameters)."""
+    policy_network: Callable[[Any], NetworkConfig]
+    """The network of its deployable policy, from its settings (export rebuilds it)."""
+    step_size_keys: str
+    """The settings that set its step sizes, named in the message of a diverged run."""
+    explain: dict[str, str] = field(default_factory=dict)
+    """The extra outputs of an explained policy step (name -> description)."""
+
+    def settings(self, cfg: RunConfig) -> Any:
+        """This algorithm's section of a run config."""
+        return getattr(cfg, self.name)
+
+    def build(
+        self,
+        cfg: RunConfig,
+        observation_space: gym.Space,
+        action_space: gym.Space,
+        *,
+        mirror: Mirror | None = None,
+    ) -> Learner:
+        """The run's learner for these spaces, seeded from the run seed; ``mirror``: the env's
+        symmetry, to learn from mirrored batches (training only)."""
+        return self.learner(
+            self.settings(cfg), observation_space, action_space, seed=cfg.train.seed, mirror=mirror
+        )
+
+
+ALGORITHMS: dict[str, Algorithm] = {
+    algorithm.name: algorithm
+    for algorithm in (
+        Algorithm(
+            name="dqn",
+            action="discrete",
+            learner=DQN,
+            networks=lambda s: (s.network,),
+            policy_network=lambda s: s.network,
+            step_size_keys="dqn.lr",
+            explain={"q_values": "Q(s, a) of every discrete action (index = action)"},
+        ),
+        Algorithm(
+            name="td3",
+            action="continuous",
+            learner=TD3,
+            networks=lambda s: (s.actor, s.critic, s.critic),
+            policy_network=lambda s: s.actor,
+            step_size_keys="td3.actor_lr / td3.critic_lr",
+            explain={"actor_output": "The actor's tanh output in [-1, 1]^2 (before exploration noise)"},
+        ),
+    )
+}
+
+
+def algorithm(name: str) -> Algorithm:
+    """The algorithm called ``name`` (``cfg.algo``, ``run.algo``)."""
+    try:
+        return ALGORITHMS[name]
+    except KeyError:
+        raise ConfigError(f"algo: unknown algorithm {name!r}; known: {', '.join(ALGORITHMS)}") from None
+
+
+def algorithm_of(learner: Learner) -> Algorithm:
+    """The algorithm whose learner ``learner`` is."""
+    for candidate in ALGORITHMS.values():
+        if isinstance(learner, candidate.learner):
+            return candidate
+    raise TypeError(f"{type(learner).__name__} is not a registered learner")  # a bug in navrl
