@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import json
 from typing import Annotated
 
 import typer
 from rich.markup import escape
-from rich.table import Table
 
 from navrl.cli.app import (
     JsonOpt,
@@ -16,11 +14,10 @@ from navrl.cli.app import (
     _open_store,
     app,
     console,
-    err_console,
     print_json,
     user_errors,
 )
-from navrl.cli.views import sparkline
+from navrl.cli.views import print_run, print_runs, warn_damaged
 
 runs_app = typer.Typer(help="The runs in the store: list, show, delete.", no_args_is_help=True)
 app.add_typer(runs_app, name="runs")
@@ -67,40 +64,13 @@ def runs_list(
     if as_json:
         print_json(rows)
         return
-    table = Table("id", "name", "algo", "world", "status", "seed", "steps", "last eval success")
-    for row in rows:
-        success = "-" if row["last_success_rate"] is None else f"{row['last_success_rate']:.0%}"
-        table.add_row(
-            str(row["id"]),
-            row["name"],
-            row["algo"],
-            row["world"],
-            row["status"]
-            + (" (owner gone)" if row["owner_gone"] else "")
-            + (" (damaged)" if row["damaged"] else ""),
-            str(row["seed"]),
-            f"{row['steps_done']:,}/{row['steps_planned']:,}",
-            success,
-        )
-    console.print(table)
-    _warn_damaged(runs)
-
-
-def _warn_damaged(runs) -> None:
-    for run in runs:
-        if run.damaged:
-            err_console.print(
-                f"[yellow]warning:[/] run {run.id} ({escape(run.name)}): {escape(run.damaged)}",
-                highlight=False,
-                soft_wrap=True,
-            )
+    print_runs(rows)
+    warn_damaged(runs)
 
 
 @runs_app.command("show")
 def runs_show(run_ref: RunArg, store: StoreOpt = None, as_json: JsonOpt = False) -> None:
     """A run's config, status, checkpoints, last evaluation and learning curve."""
-    from navrl.config import RunConfig, flatten, to_dict
-
     with user_errors(), _open_store(store) as st:
         run = st.get_run(run_ref)
         checkpoints = st.list_checkpoints(run.id)
@@ -137,49 +107,7 @@ def runs_show(run_ref: RunArg, store: StoreOpt = None, as_json: JsonOpt = False)
             }
         )
         return
-    console.print(
-        f"run [bold]{run.id}[/] [bold]{escape(run.name)}[/]: {run.algo} in {escape(run.world)}, "
-        f"{run.status}, {run.steps_done:,}/{run.steps_planned:,} steps, seed {run.seed}",
-        highlight=False,
-    )
-    _warn_damaged([run])
-    defaults = flatten(to_dict(RunConfig()))
-    changed = {k: v for k, v in flatten(run.config).items() if defaults.get(k) != v}
-    if changed:
-        table = Table("setting", "value", "default", title="settings that differ from the defaults")
-        for k, v in changed.items():
-            table.add_row(k, json.dumps(v), json.dumps(defaults.get(k)))
-        console.print(table)
-    if checkpoints:
-        table = Table("step", "kind", "resumable", "size", title="checkpoints")
-        for c in checkpoints:
-            table.add_row(
-                f"{c.step:,}",
-                c.kind,
-                "yes" if c.resumable else "weights only",
-                f"{c.size_bytes / 1e6:.1f} MB",
-            )
-        console.print(table)
-    if evaluations:
-        e = evaluations[-1]
-        console.print(
-            f"last evaluation at {e.step:,} steps ({e.episodes} episodes in {e.world}): success "
-            f"{e.success_rate:.0%}, collision {e.collision_rate:.0%}, timeout {e.timeout_rate:.0%}, "
-            f"return {e.mean_return:.1f}",
-            highlight=False,
-        )
-    if len(curve.values) > 1:
-        console.print(
-            f"eval success  {sparkline(list(curve.values), 0.0, 1.0)}  "
-            f"({curve.steps[0]:,} → {curve.steps[-1]:,} steps)",
-            highlight=False,
-        )
-    if len(returns.values) > 1:
-        console.print(
-            f"train return  {sparkline(list(returns.values))}  "
-            f"({min(returns.values):.1f} … {max(returns.values):.1f})",
-            highlight=False,
-        )
+    print_run(run, checkpoints, evaluations, curve, returns)
 
 
 @runs_app.command("delete")

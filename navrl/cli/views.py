@@ -7,7 +7,7 @@ import json
 from rich.markup import escape
 from rich.table import Table
 
-from navrl.cli.app import console
+from navrl.cli.app import console, err_console
 
 
 def print_evaluation(ev: dict, *, title: str) -> None:
@@ -129,3 +129,99 @@ def print_comparison(c) -> None:
         console.print(pairs)
     hint = "" if c.source == "test" else "; `navrl eval RUN` scores runs on test episodes"
     console.print(escape(scores_line(c)) + hint, highlight=False)
+
+
+def print_runs(rows: list[dict]) -> None:
+    """`navrl runs list`: one row per run."""
+    table = Table("id", "name", "algo", "world", "status", "seed", "steps", "last eval success")
+    for row in rows:
+        success = "-" if row["last_success_rate"] is None else f"{row['last_success_rate']:.0%}"
+        table.add_row(
+            str(row["id"]),
+            row["name"],
+            row["algo"],
+            row["world"],
+            row["status"]
+            + (" (owner gone)" if row["owner_gone"] else "")
+            + (" (damaged)" if row["damaged"] else ""),
+            str(row["seed"]),
+            f"{row['steps_done']:,}/{row['steps_planned']:,}",
+            success,
+        )
+    console.print(table)
+
+
+def warn_damaged(runs) -> None:
+    """One warning line on stderr for each run whose stored row is damaged."""
+    for run in runs:
+        if run.damaged:
+            err_console.print(
+                f"[yellow]warning:[/] run {run.id} ({escape(run.name)}): {escape(run.damaged)}",
+                highlight=False,
+                soft_wrap=True,
+            )
+
+
+def print_run(run, checkpoints, evaluations, curve, returns) -> None:
+    """`navrl runs show`: the run, the settings that differ from the defaults, its checkpoints,
+    its last evaluation and sparklines of its learning curve."""
+    from navrl.config import RunConfig, flatten, to_dict
+
+    console.print(
+        f"run [bold]{run.id}[/] [bold]{escape(run.name)}[/]: {run.algo} in {escape(run.world)}, "
+        f"{run.status}, {run.steps_done:,}/{run.steps_planned:,} steps, seed {run.seed}",
+        highlight=False,
+    )
+    warn_damaged([run])
+    defaults = flatten(to_dict(RunConfig()))
+    changed = {k: v for k, v in flatten(run.config).items() if defaults.get(k) != v}
+    if changed:
+        table = Table("setting", "value", "default", title="settings that differ from the defaults")
+        for k, v in changed.items():
+            table.add_row(k, json.dumps(v), json.dumps(defaults.get(k)))
+        console.print(table)
+    if checkpoints:
+        table = Table("step", "kind", "resumable", "size", title="checkpoints")
+        for c in checkpoints:
+            table.add_row(
+                f"{c.step:,}",
+                c.kind,
+                "yes" if c.resumable else "weights only",
+                f"{c.size_bytes / 1e6:.1f} MB",
+            )
+        console.print(table)
+    if evaluations:
+        e = evaluations[-1]
+        console.print(
+            f"last evaluation at {e.step:,} steps ({e.episodes} episodes in {e.world}): success "
+            f"{e.success_rate:.0%}, collision {e.collision_rate:.0%}, timeout {e.timeout_rate:.0%}, "
+            f"return {e.mean_return:.1f}",
+            highlight=False,
+        )
+    if len(curve.values) > 1:
+        console.print(
+            f"eval success  {sparkline(list(curve.values), 0.0, 1.0)}  "
+            f"({curve.steps[0]:,} → {curve.steps[-1]:,} steps)",
+            highlight=False,
+        )
+    if len(returns.values) > 1:
+        console.print(
+            f"train return  {sparkline(list(returns.values))}  "
+            f"({min(returns.values):.1f} … {max(returns.values):.1f})",
+            highlight=False,
+        )
+
+
+def print_worlds(rows: list[dict]) -> None:
+    """`navrl worlds list`: one row per built-in world."""
+    table = Table("name", "size (m)", "difficulty", "fixed", "random", "description")
+    for r in rows:
+        table.add_row(
+            r["name"],
+            f"{r['size_m'][0]:g} × {r['size_m'][1]:g}",
+            str(r["difficulty"]),
+            str(r["fixed_obstacles"]),
+            str(r["random_obstacles"]),
+            r["description"],
+        )
+    console.print(table)

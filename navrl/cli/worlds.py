@@ -18,6 +18,7 @@ from navrl.cli.app import (
     print_json,
     user_errors,
 )
+from navrl.cli.views import print_worlds
 
 worlds_app = typer.Typer(help="The built-in arenas, and world files.", no_args_is_help=True)
 app.add_typer(worlds_app, name="worlds")
@@ -34,17 +35,7 @@ def worlds_list(as_json: JsonOpt = False) -> None:
     if as_json:
         print_json(rows)
         return
-    table = Table("name", "size (m)", "difficulty", "fixed", "random", "description")
-    for r in rows:
-        table.add_row(
-            r["name"],
-            f"{r['size_m'][0]:g} × {r['size_m'][1]:g}",
-            str(r["difficulty"]),
-            str(r["fixed_obstacles"]),
-            str(r["random_obstacles"]),
-            r["description"],
-        )
-    console.print(table)
+    print_worlds(rows)
 
 
 @worlds_app.command("show")
