@@ -169,7 +169,8 @@ def test_warns_about_protocols_versions_lengths_and_unfinished_runs(store: Store
     (warning,) = compare(store).warnings
     assert warning == "runs were evaluated under different protocols: episodes 20 / 200"
 
-    monkeypatch.setattr("navrl.store.store.__version__", "0.0.1")
+    monkeypatch.setattr("navrl.store.runs.__version__", "0.0.1")
+    monkeypatch.setattr("navrl.store.evaluations.__version__", "0.0.1")
     add_run(store, seed=3, test=15, finish=False)
     warnings = compare(store, ["1", "3"]).warnings
     assert any("different navrl versions" in w and "0.0.1" in w for w in warnings)

@@ -1,6 +1,7 @@
 """Persistence of runs, configs, checkpoints, metrics and evaluations (knows nothing of pybullet).
 
-Modules: ``store`` (the :class:`Store` facade and MetricLogger), ``records`` (the frozen
+Modules: ``store`` (the :class:`Store`: engine and transactions) with its methods by entity
+in ``runs``, ``metrics`` (and MetricLogger), ``checkpoints`` and ``evaluations``; ``records`` (the frozen
 records it returns), ``errors``, ``urls`` (where the store is; the one SQLite URL parser),
 ``engine`` (connections and error translation), ``schema`` (Alembic versions), ``lease``
 (who owns a running run), ``values`` (argument checks, JSON with non-finite floats),
@@ -26,6 +27,7 @@ from navrl.store.errors import (
     StoreValueError,
 )
 from navrl.store.lease import LEASE_RENEW_S, LEASE_TIMEOUT_S
+from navrl.store.metrics import MetricLogger
 from navrl.store.records import (
     BlobInfo,
     Checkpoint,
@@ -36,7 +38,7 @@ from navrl.store.records import (
     SchemaStatus,
 )
 from navrl.store.schema import SCHEMA_REVISION, schema_status, upgrade
-from navrl.store.store import MetricLogger, Store
+from navrl.store.store import Store
 from navrl.store.urls import DEFAULT_STORE_PATH, STORE_ENV, display_url, resolve_store_url
 
 __all__ = [

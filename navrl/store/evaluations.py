@@ -1,0 +1,216 @@
+"""The store's evaluations and their episodes."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from sqlalchemy import insert, select
+from sqlalchemy.orm import Session
+
+from navrl import __version__
+from navrl.store import models
+from navrl.store.checkpoints import _checkpoint_id
+from navrl.store.errors import (
+    CheckpointNotFoundError,
+    EvaluationNotFoundError,
+    StoreValueError,
+)
+from navrl.store.lease import _now
+from navrl.store.models import (
+    OUTCOMES,
+)
+from navrl.store.records import (
+    CheckpointRef,
+    EpisodeResult,
+    Evaluation,
+    RunRef,
+)
+from navrl.store.urls import display_url
+from navrl.store.values import (
+    _as_finite,
+    _as_int,
+    _as_text,
+    _check_choice,
+)
+
+
+def _evaluation_dc(row: models.Evaluation) -> Evaluation:
+    return Evaluation(
+        id=row.id,
+        run_id=row.run_id,
+        checkpoint_id=row.checkpoint_id,
+        step=row.step,
+        created_at=row.created_at,
+        world=row.world,
+        episodes=row.episodes,
+        eval_seed=row.eval_seed,
+        deterministic=row.deterministic,
+        success_rate=row.success_rate,
+        collision_rate=row.collision_rate,
+        timeout_rate=row.timeout_rate,
+        mean_return=row.mean_return,
+        mean_steps=row.mean_steps,
+        mean_path_length_m=row.mean_path_length_m,
+        spl=row.spl,
+        navrl_version=row.navrl_version,
+    )
+
+
+class EvaluationStore:
+    """Store methods for evaluations (a part of :class:`navrl.store.Store`)."""
+
+    def add_evaluation(
+        self,
+        ref: RunRef,
+        *,
+        step: int,
+        world: str,
+        eval_seed: int,
+        deterministic: bool,
+        episodes: Sequence[EpisodeResult],
+        success_rate: float,
+        collision_rate: float,
+        timeout_rate: float,
+        mean_return: float,
+        mean_steps: float,
+        mean_path_length_m: float,
+        spl: float,
+        checkpoint: CheckpointRef | None = None,
+    ) -> Evaluation:
+        """Store an evaluation of a run's policy at training ``step`` with its per-episode rows.
+
+        The summary is computed by the evaluator; the store checks that the outcome rates
+        agree with the episodes' outcomes and that every figure is finite.
+        """
+        step = _as_int(step, "evaluation step")
+        world = _as_text(world, "world", 256)
+        eval_seed = _as_int(eval_seed, "eval_seed", minimum=None)
+        if not isinstance(deterministic, bool):
+            raise StoreValueError(f"deterministic must be true or false, got {deterministic!r}")
+        rows = self._episode_rows(episodes)
+        n = len(rows)
+        rates = {
+            "success_rate": success_rate,
+            "collision_rate": collision_rate,
+            "timeout_rate": timeout_rate,
+        }
+        for (field, rate), outcome in zip(rates.items(), OUTCOMES, strict=True):
+            rate = _as_finite(rate, field)
+            count = sum(row["outcome"] == outcome for row in rows)
+            if abs(rate - count / n) > 1e-9:
+                raise StoreValueError(
+                    f"{field} is {rate}, but {count} of the {n} episodes ended in {outcome} ({count / n})"
+                )
+            rates[field] = rate
+        summary = {
+            "mean_return": _as_finite(mean_return, "mean_return"),
+            "mean_steps": _as_finite(mean_steps, "mean_steps"),
+            "mean_path_length_m": _as_finite(mean_path_length_m, "mean_path_length_m"),
+            "spl": _as_finite(spl, "spl"),
+        }
+        if not 0.0 <= summary["spl"] <= 1.0:
+            raise StoreValueError(f"spl must be in [0, 1], got {summary['spl']}")
+        checkpoint_id = None if checkpoint is None else _checkpoint_id(checkpoint)
+
+        def work(session: Session) -> Evaluation:
+            run_id = self._run_row(session, ref).id
+            if checkpoint_id is not None:
+                owner = session.scalar(
+                    select(models.Checkpoint.run_id).where(models.Checkpoint.id == checkpoint_id)
+                )
+                if owner != run_id:
+                    raise CheckpointNotFoundError(f"run {run_id} has no checkpoint {checkpoint_id}")
+            row = models.Evaluation(
+                run_id=run_id,
+                checkpoint_id=checkpoint_id,
+                step=step,
+                created_at=_now(),
+                world=world,
+                episodes=n,
+                eval_seed=eval_seed,
+                deterministic=deterministic,
+                navrl_version=__version__,
+                **rates,
+                **summary,
+            )
+            session.add(row)
+            session.flush()
+            session.execute(
+                insert(models.EvaluationEpisode.__table__),
+                [{"evaluation_id": row.id, **episode} for episode in rows],
+            )
+            return _evaluation_dc(row)
+
+        return self._write(work)
+
+    @staticmethod
+    def _episode_rows(episodes: Sequence[EpisodeResult]) -> list[dict[str, Any]]:
+        if not episodes:
+            raise StoreValueError("an evaluation needs at least one episode")
+        rows = []
+        for index, episode in enumerate(episodes):
+            if not isinstance(episode, EpisodeResult):
+                raise StoreValueError(
+                    f"episode {index} must be an EpisodeResult, got {type(episode).__name__}"
+                )
+            where = f"episode {index}"
+            optimal = episode.optimal_distance_m
+            if optimal is not None:
+                optimal = _as_finite(optimal, f"{where}: optimal_distance_m")
+                if optimal < 0:
+                    raise StoreValueError(f"{where}: optimal_distance_m must be >= 0, got {optimal}")
+            path = _as_finite(episode.path_length_m, f"{where}: path_length_m")
+            if path < 0:
+                raise StoreValueError(f"{where}: path_length_m must be >= 0, got {path}")
+            rows.append(
+                {
+                    "index": index,
+                    "seed": _as_int(episode.seed, f"{where}: seed", minimum=None),
+                    "outcome": _check_choice(episode.outcome, OUTCOMES, f"{where}: outcome"),
+                    "episode_return": _as_finite(episode.episode_return, f"{where}: episode_return"),
+                    "steps": _as_int(episode.steps, f"{where}: steps"),
+                    "path_length_m": path,
+                    "optimal_distance_m": optimal,
+                }
+            )
+        return rows
+
+    def list_evaluations(self, ref: RunRef) -> list[Evaluation]:
+        """A run's evaluations by step (then by order of storing)."""
+
+        def work(session: Session) -> list[Evaluation]:
+            run_id = self._run_row(session, ref).id
+            query = (
+                select(models.Evaluation)
+                .where(models.Evaluation.run_id == run_id)
+                .order_by(models.Evaluation.step, models.Evaluation.id)
+            )
+            return [_evaluation_dc(row) for row in session.scalars(query)]
+
+        return self._read(work)
+
+    def episodes(self, evaluation: Evaluation | int) -> list[EpisodeResult]:
+        """The per-episode rows of an evaluation, in episode order."""
+        evaluation_id = evaluation.id if isinstance(evaluation, Evaluation) else evaluation
+
+        def work(session: Session) -> list[EpisodeResult]:
+            if session.get(models.Evaluation, evaluation_id) is None:
+                raise EvaluationNotFoundError(
+                    f"no evaluation {evaluation_id} in store {display_url(self.url)}"
+                )
+            episode = models.EvaluationEpisode
+            query = select(episode).where(episode.evaluation_id == evaluation_id).order_by(episode.index)
+            return [
+                EpisodeResult(
+                    seed=row.seed,
+                    outcome=row.outcome,  # type: ignore[arg-type]  # the CHECK constraint keeps it an Outcome
+                    episode_return=row.episode_return,
+                    steps=row.steps,
+                    path_length_m=row.path_length_m,
+                    optimal_distance_m=row.optimal_distance_m,
+                )
+                for row in session.scalars(query)
+            ]
+
+        return self._read(work)
