@@ -603,7 +603,7 @@ def plot(comparison: Comparison, path: str | Path, *, protect: Iterable[str | Pa
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from navrl.sim.render import save_figure
+    from navrl.pictures import save_figure
 
     path = Path(path)
     metric = comparison.metric.replace("_", " ")

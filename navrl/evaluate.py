@@ -374,14 +374,14 @@ def evaluate_checkpoint(
 
     ``which`` is ``best``, ``last`` or a step. ``world`` evaluates in another world than the
     run's (transfer). ``stochastic`` keeps the exploration the run had at that step.
-    ``record`` also writes the episodes to this MCAP file (:mod:`navrl.sim.record`): the path
+    ``record`` also writes the episodes to this MCAP file (:mod:`navrl.recording`): the path
     is checked before any episode runs (it must not be one of the store's files), and the file
     appears only once the evaluation is stored; a failure leaves neither. Recording changes no
     result.
     """
     from contextlib import nullcontext
 
-    from navrl.sim.record import McapRecording, TraceCollector
+    from navrl.recording import McapRecording, TraceCollector
     from navrl.store.urls import store_files
 
     loaded = load_checkpoint_policy(store, run_ref, which=which, world=world, stochastic=stochastic)
@@ -443,8 +443,8 @@ def render_checkpoint(
     the PNG appears only when complete."""
     from navrl.errors import NavrlError
     from navrl.outputs import check_output
-    from navrl.sim.record import TraceCollector
-    from navrl.sim.render import MAX_PANELS, counted, picture_summary, save_trajectories_png
+    from navrl.pictures import MAX_PANELS, counted, picture_summary, save_trajectories_png
+    from navrl.recording import TraceCollector
     from navrl.store.urls import store_files
 
     loaded = load_checkpoint_policy(store, run_ref, which=which, world=world)

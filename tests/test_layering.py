@@ -4,8 +4,8 @@ under TYPE_CHECKING) of the lower layers stays inside what they may use.
 - ``navrl.errors`` uses nothing of navrl; ``navrl.outputs`` (writing user-named files) only errors;
   ``navrl.config`` (the settings) only errors.
 - ``navrl.sim`` (the simulator), ``navrl.learners`` (the algorithms) and ``navrl.store``
-  (persistence) use those and themselves, never each other nor anything above them
-  (train, evaluate, checkpoints, export, compare, cli).
+  (persistence) use errors, config and themselves, never each other nor anything above them
+  (recording, pictures, train, evaluate, checkpoints, export, compare, cli).
 """
 
 from __future__ import annotations
@@ -18,12 +18,11 @@ import pytest
 import navrl
 
 PACKAGE = Path(navrl.__file__).parent
-BASE = {"navrl.errors", "navrl.config", "navrl.outputs"}
 ALLOWED = {
     "navrl.errors": set(),
     "navrl.outputs": {"navrl.errors"},
     "navrl.config": {"navrl.errors"},
-    "navrl.sim": {"navrl.sim", *BASE},
+    "navrl.sim": {"navrl.sim", "navrl.errors", "navrl.config"},
     "navrl.learners": {"navrl.learners", "navrl.errors", "navrl.config"},
     "navrl.store": {"navrl.store", "navrl.errors", "navrl.config"},
 }

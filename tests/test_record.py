@@ -13,8 +13,8 @@ from mcap.reader import make_reader
 
 from navrl.config import SimConfig, apply_overrides
 from navrl.evaluate import eval_seed, evaluate_policy
-from navrl.sim.record import EPISODE_GAP_S, EpisodeTrace, TraceCollector
-from navrl.sim.render import OUTCOME_COLORS
+from navrl.pictures import OUTCOME_COLORS
+from navrl.recording import EPISODE_GAP_S, EpisodeTrace, TraceCollector
 from navrl.store import Store
 from tests.helpers import FAST, cli
 
@@ -94,7 +94,7 @@ def violations(value: Any, schema: dict[str, Any], where: str = "$") -> list[str
 
 
 def test_the_schema_checker_finds_missing_and_mistyped_fields() -> None:
-    from navrl.sim.record import LASER_SCAN_SCHEMA, SCENE_UPDATE_SCHEMA, step_schema
+    from navrl.recording import LASER_SCAN_SCHEMA, SCENE_UPDATE_SCHEMA, step_schema
 
     scan = {
         "timestamp": {"sec": 1, "nsec": 5},
@@ -477,7 +477,7 @@ TITLE = "run 12 (a-long-run-name-here), checkpoint at 100,000 steps: 2 test epis
 def test_panels_keep_the_title_and_the_legend_inside_the_figure(world: str, episodes: int) -> None:
     import matplotlib.pyplot as plt
 
-    from navrl.sim.render import trajectories_figure
+    from navrl.pictures import trajectories_figure
     from navrl.sim.worlds import get_world
 
     fig = trajectories_figure(get_world(world), _synthetic_traces(episodes), goal_radius_m=0.3, title=TITLE)
@@ -493,7 +493,7 @@ def test_a_tall_world_keeps_its_title_inside_the_figure() -> None:
 
     import matplotlib.pyplot as plt
 
-    from navrl.sim.render import trajectories_figure
+    from navrl.pictures import trajectories_figure
     from navrl.sim.worlds import get_world
 
     tall = dataclasses.replace(

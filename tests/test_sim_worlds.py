@@ -11,8 +11,9 @@ import pytest
 
 from navrl.config import SimConfig, apply_overrides
 from navrl.errors import ConfigError, NavrlError
+from navrl.pictures import save_png
 from navrl.sim import WORLDS, NavEnv, get_world
-from navrl.sim.render import save_png, snapshot
+from navrl.sim.render import snapshot
 from navrl.sim.task import free_space, sample_start_goal
 from navrl.sim.worlds import (
     Box,

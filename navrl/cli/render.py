@@ -60,7 +60,7 @@ def render_cmd(
     with user_errors():
         protect = guard_outputs({"-o": output}, inputs=(target, world), store=store, suffix=".png")
         if target.lower().endswith(".mcap"):
-            from navrl.sim.render import render_recording
+            from navrl.pictures import render_recording
 
             run_only = (("--checkpoint", checkpoint), ("--world", world), ("--seed", seed))
             given = [name for name, value in run_only if value is not None]
@@ -83,7 +83,7 @@ def render_cmd(
     if as_json:
         print_json(summary)
         return
-    from navrl.sim.render import counted
+    from navrl.pictures import counted
 
     counts = ", ".join(f"{n} {outcome}" for outcome, n in summary["counts"].items())
     console.print(

@@ -55,8 +55,9 @@ def worlds_show(
         world = get_world(name)
         info = describe_world(world)
         if output is not None:
+            from navrl.pictures import save_png
             from navrl.sim.env import NavEnv
-            from navrl.sim.render import save_png, snapshot
+            from navrl.sim.render import snapshot
 
             env = NavEnv(world=name)
             try:

@@ -1,14 +1,11 @@
-"""Top-down pictures with matplotlib: a scene (walls, obstacles, robot, goal, lidar, path), and
-the trajectories of evaluation episodes coloured by outcome."""
+"""A scene drawn top-down with matplotlib: walls, obstacles, robot, goal, lidar, path. The
+env's rgb_array render and navrl's pictures (:mod:`navrl.pictures`) draw with it."""
 
 from __future__ import annotations
 
 import math
-import textwrap
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
-from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
@@ -16,35 +13,15 @@ matplotlib.use("Agg")  # files and arrays only: never open a window
 
 import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Polygon
 
-from navrl.config import OUTCOMES
-from navrl.errors import NavrlError
-from navrl.outputs import PathLike, atomic_output, cannot_write, check_output
 from navrl.sim.worlds import Box, Cylinder, World, layout_shapes
-
-if TYPE_CHECKING:
-    from navrl.sim.record import EpisodeTrace
 
 WALL_COLOR = "#3b3b3b"
 OBSTACLE_COLOR = "#8c6d46"
 ROBOT_COLOR = "#1f77b4"
 GOAL_COLOR = "#2ca02c"
 RAY_COLOR = "#d62728"
-OUTCOME_COLORS = {"success": "#2ca02c", "collision": "#d62728", "timeout": "#ff7f0e"}
-"""Trajectory colours by episode outcome."""
-UNKNOWN_OUTCOME_COLOR = "#7f7f7f"
-TARGET_COLOR = "#6a3d9a"
-"""Goal marks in trajectory pictures (green means success there)."""
-MAX_PANELS = 64
-"""Most episodes drawn as separate panels (worlds whose layout changes every episode)."""
-PANEL_TITLE_IN = 0.3
-"""Height of a panel's own title line (in)."""
-BAND_PAD_IN = 0.1
-"""Space beside a trajectory figure's title and its panels' legend (in)."""
-MAX_FIGURE_WIDTH_IN = 10.0
-"""A panels figure is widened for its title and legend up to this width; beyond, the title wraps (in)."""
 
 
 @dataclass(frozen=True)
@@ -146,221 +123,3 @@ def render_rgb(snap: Snapshot) -> np.ndarray:
         return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
     finally:
         plt.close(fig)
-
-
-def save_figure(fig, path: PathLike, *, protect: Iterable[PathLike] = (), dpi: float | None = None) -> Path:
-    """Write a figure to a PNG file (:func:`navrl.outputs.atomic_output`: complete or not at
-    all) and close it; a path that cannot be written is a NavrlError. ``dpi``: the figure's own
-    when None."""
-    try:
-        with atomic_output(path, protect=protect) as tmp:
-            try:
-                fig.savefig(tmp, format="png", dpi=dpi if dpi is not None else "figure")
-            except OSError as exc:
-                raise cannot_write(path, exc) from None
-    finally:
-        plt.close(fig)
-    return Path(path)
-
-
-def save_png(
-    snap: Snapshot, path: PathLike, *, title: str | None = None, protect: Iterable[PathLike] = ()
-) -> Path:
-    """Write the snapshot to a PNG file; a path that cannot be written is a NavrlError."""
-    return save_figure(figure(snap, title=title), path, protect=protect)
-
-
-# ---------------------------------------------------------------------------------------
-# Trajectories of evaluation episodes
-# ---------------------------------------------------------------------------------------
-
-
-def needs_panels(traces: Sequence[EpisodeTrace]) -> bool:
-    """Whether the episodes have different obstacles (a world re-drawn every episode): then
-    each gets its own panel; otherwise all share one map."""
-    first = traces[0]
-    return any(t.boxes != first.boxes or t.cylinders != first.cylinders for t in traces[1:])
-
-
-def _outcome_color(outcome: str) -> str:
-    return OUTCOME_COLORS.get(outcome, UNKNOWN_OUTCOME_COLOR)
-
-
-def draw_trajectory(ax, trace: EpisodeTrace, *, goal_radius_m: float, marker_size: float = 7.0) -> None:
-    """One episode's path in its outcome's colour, its start (white dot), goal (star, with the
-    goal radius) and where it ended: × for a collision, a square for a timeout."""
-    color = _outcome_color(trace.outcome)
-    xy = trace.poses[:, :2]
-    ax.add_patch(Circle(trace.goal_m, goal_radius_m, facecolor=TARGET_COLOR, alpha=0.15, edgecolor="none"))
-    ax.plot(xy[:, 0], xy[:, 1], color=color, linewidth=1.4, alpha=0.85, zorder=3)
-    ax.plot(
-        *xy[0], marker="o", color="white", markeredgecolor="black", markersize=marker_size * 0.7, zorder=4
-    )
-    ax.plot(*trace.goal_m, marker="*", color=TARGET_COLOR, markersize=marker_size * 1.4, zorder=4)
-    if trace.outcome == "collision":
-        ax.plot(*xy[-1], marker="x", color=color, markersize=marker_size, markeredgewidth=2, zorder=5)
-    elif trace.outcome == "timeout":
-        ax.plot(*xy[-1], marker="s", color=color, markersize=marker_size * 0.6, zorder=5)
-
-
-def _legend_handles(traces: Sequence[EpisodeTrace]) -> list[Line2D]:
-    counts = {o: sum(t.outcome == o for t in traces) for o in OUTCOMES}
-    handles = [
-        Line2D([0], [0], color=OUTCOME_COLORS[o], linewidth=2.5, label=f"{o} ({counts[o]})") for o in OUTCOMES
-    ]
-    other = len(traces) - sum(counts.values())
-    if other:
-        handles.append(
-            Line2D([0], [0], color=UNKNOWN_OUTCOME_COLOR, linewidth=2.5, label=f"unfinished ({other})")
-        )
-    handles.append(
-        Line2D([0], [0], marker="o", color="white", markeredgecolor="black", linestyle="none", label="start")
-    )
-    handles.append(
-        Line2D([0], [0], marker="*", color=TARGET_COLOR, markersize=10, linestyle="none", label="goal")
-    )
-    return handles
-
-
-def trajectories_figure(
-    world: World, traces: Sequence[EpisodeTrace], *, goal_radius_m: float, title: str, dpi: int = 100
-):
-    """A matplotlib Figure of evaluation episodes over the map (the caller closes it): one
-    map with every path when the layout is fixed, else one small panel per episode."""
-    if not traces:
-        raise NavrlError("no episodes to draw")
-    if len(traces) > MAX_PANELS and needs_panels(traces):
-        raise NavrlError(
-            f"world '{world.name}' changes its layout every episode, so each episode gets a panel: "
-            f"draw at most {MAX_PANELS} (--episodes)"
-        )
-    w, h = world.size_m
-    handles = _legend_handles(traces)
-    if not needs_panels(traces):
-        scale = 6.0 / max(w, h)
-        fig, ax = plt.subplots(figsize=(max(3.0, w * scale) + 2.6, max(3.0, h * scale) + 0.8), dpi=dpi)
-        draw_map(ax, world, [*world.walls, *traces[0].boxes], traces[0].cylinders)
-        for trace in traces:
-            draw_trajectory(ax, trace, goal_radius_m=goal_radius_m)
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        ax.set_title(title, fontsize=10)
-        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
-        fig.tight_layout()
-        _keep_title_inside(fig, ax)
-        return fig
-    cols = math.ceil(math.sqrt(len(traces)))
-    rows = math.ceil(len(traces) / cols)
-    side = 2.4
-    fig, axes = plt.subplots(
-        rows,
-        cols,
-        figsize=(cols * side, rows * (side * h / w + PANEL_TITLE_IN)),
-        dpi=dpi,
-        squeeze=False,
-        layout="constrained",  # places the title above, the legend below and the panels between
-    )
-    for ax in axes.ravel():
-        ax.set_axis_off()
-    for ax, trace in zip(axes.ravel(), traces, strict=False):
-        draw_map(ax, world, [*world.walls, *trace.boxes], trace.cylinders)
-        draw_trajectory(ax, trace, goal_radius_m=goal_radius_m, marker_size=5.0)
-        ax.set_title(f"#{trace.index}: {trace.outcome}", fontsize=8, color=_outcome_color(trace.outcome))
-    _make_room(
-        fig,
-        fig.suptitle(title, fontsize=10),
-        fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), frameon=False, fontsize=8),
-    )
-    return fig
-
-
-def _wrap(text, width_in: float, renderer) -> None:
-    """Wrap a matplotlib Text at spaces into lines no wider than ``width_in`` (or 20 characters)."""
-    line = text.get_text()
-    chars = len(line)
-    while chars > 20 and text.get_window_extent(renderer).width / text.figure.dpi > width_in:
-        chars = max(20, int(chars * 0.9))
-        text.set_text(textwrap.fill(line, chars))
-
-
-def _make_room(fig, title, legend) -> None:
-    """Size a panels figure for its title and one-row legend, which a few panels or a wide
-    world's flat ones would otherwise cut off: wide enough for both (the panels grow with it,
-    keeping their shape) up to :data:`MAX_FIGURE_WIDTH_IN`, beyond which the title wraps, and
-    taller by their heights."""
-    renderer = fig.canvas.get_renderer()
-    width_in, height_in = fig.get_size_inches()
-    needed_in = max(t.get_window_extent(renderer).width for t in (title, legend)) / fig.dpi + 4 * BAND_PAD_IN
-    wider_in = min(max(width_in, needed_in), max(width_in, MAX_FIGURE_WIDTH_IN))
-    _wrap(title, wider_in - 4 * BAND_PAD_IN, renderer)
-    bands_in = sum(t.get_window_extent(renderer).height for t in (title, legend)) / fig.dpi + 4 * BAND_PAD_IN
-    fig.set_size_inches(wider_in, height_in * wider_in / width_in + bands_in)
-
-
-def _keep_title_inside(fig, ax) -> None:
-    """Wrap the axes' title where it would reach past the figure's edges (a tall world's map
-    is narrow, and the title is centred over it)."""
-    renderer = fig.canvas.get_renderer()
-    box = ax.title.get_window_extent(renderer)
-    centre_in = (box.x0 + box.x1) / 2 / fig.dpi
-    room_in = 2 * (min(centre_in, fig.get_size_inches()[0] - centre_in) - BAND_PAD_IN)
-    if box.width / fig.dpi > room_in:
-        _wrap(ax.title, room_in, renderer)
-        fig.tight_layout()
-
-
-def save_trajectories_png(
-    world: World,
-    traces: Sequence[EpisodeTrace],
-    path: PathLike,
-    *,
-    goal_radius_m: float,
-    title: str,
-    protect: Iterable[PathLike] = (),
-) -> Path:
-    """Write :func:`trajectories_figure` to a PNG file; a path that cannot be written is a NavrlError."""
-    fig = trajectories_figure(world, traces, goal_radius_m=goal_radius_m, title=title)
-    return save_figure(fig, path, protect=protect)
-
-
-def counted(n: int, noun: str = "episode") -> str:
-    """'1 episode', '2 episodes', '1,000 test episodes'."""
-    return f"{n:,} {noun}{'' if n == 1 else 's'}"
-
-
-def picture_summary(output: Path, traces: Sequence[EpisodeTrace], **more: Any) -> dict[str, Any]:
-    """What a trajectory picture shows, as plain data (for the CLI)."""
-    return {
-        "output": str(output),
-        "episodes": len(traces),
-        "layout": "panels" if needs_panels(traces) else "overlay",
-        "counts": {o: sum(t.outcome == o for t in traces) for o in OUTCOMES},
-        **more,
-    }
-
-
-def render_recording(
-    recording: PathLike, output: PathLike, *, episodes: int = 9, protect: Iterable[PathLike] = ()
-) -> dict[str, Any]:
-    """Draw the first ``episodes`` episodes of a recording (navrl eval --record) to a PNG.
-
-    The output is checked first (it must not be the recording, nor one of ``protect``); the
-    PNG appears only when complete.
-    """
-    from navrl.sim.record import read_recording
-
-    protect = [recording, *protect]
-    check_output(output, protect=protect)
-    rec = read_recording(recording)
-    traces = rec.traces[:episodes]
-    meta = rec.metadata
-    run = f"run {meta['run_id']} ({meta.get('run_name', '?')})" if "run_id" in meta else str(recording)
-    step = f", checkpoint at {int(meta['checkpoint_step']):,} steps" if "checkpoint_step" in meta else ""
-    shown = counted(len(traces))
-    if len(traces) < len(rec.traces):
-        shown = f"{len(traces):,} of {counted(len(rec.traces))}"
-    title = f"{run}{step}: {shown} in {rec.world.name}"
-    save_trajectories_png(
-        rec.world, traces, output, goal_radius_m=rec.goal_radius_m, title=title, protect=protect
-    )
-    return picture_summary(Path(output), traces, world=rec.world.name, recorded_episodes=len(rec.traces))
