@@ -137,7 +137,10 @@ def sb3_worker(args: argparse.Namespace) -> None:
 
         def _on_step(self) -> bool:
             if args.algo == "td3":  # navrl decays σ by env step; SB3 takes a new σ any time
-                model.action_noise._sigma[:] = cfg.td3.exploration_noise.value(self.num_timesteps)
+                sigma = cfg.td3.exploration_noise.value(self.num_timesteps)
+                # with several envs SB3 wraps the noise in a VectorizedActionNoise, one per env
+                for each in getattr(model.action_noise, "noises", [model.action_noise]):
+                    each._sigma[:] = sigma
             if self.num_timesteps >= self.next_save:
                 self.save()
                 self.next_save += args.every

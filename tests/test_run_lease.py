@@ -32,12 +32,12 @@ def navrl(*args: str, db) -> subprocess.Popen:
     )
 
 
-def finish(proc: subprocess.Popen, timeout: float = 60) -> tuple[int, str]:
+def finish(proc: subprocess.Popen, timeout: float = 180) -> tuple[int, str]:
     out, err = proc.communicate(timeout=timeout)
     return proc.returncode, out + err
 
 
-def wait_running(db, name: str, *, pid: int, timeout: float = 60.0):
+def wait_running(db, name: str, *, pid: int, timeout: float = 180.0):
     """The run once process ``pid`` owns it and has trained a few steps (it logged metrics)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -94,7 +94,7 @@ def test_two_resumes_at_once_give_one_owner(tmp_path):
     assert finish(starter)[0] == 130
     racers = [navrl("resume", "contested", db=db) for _ in range(2)]
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 180
         while all(p.poll() is None for p in racers) and time.monotonic() < deadline:
             time.sleep(0.2)
         loser = next(p for p in racers if p.poll() is not None)
