@@ -24,10 +24,7 @@ import json
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from navrl.config import ALGORITHM_ACTIONS, flatten, parse_value
 from navrl.errors import NavrlError
@@ -444,7 +441,7 @@ def _settings(run: Run, keys: Sequence[str]) -> dict[str, Any]:
     }
 
 
-def _short_label(settings: dict[str, Any]) -> str:
+def short_label(settings: dict[str, Any]) -> str:
     """The label without the key prefix every key shares (``dqn.double`` -> ``double``)."""
     keys = [k.split(".") for k in settings]
     common = 0
@@ -575,69 +572,3 @@ def _pair(a: Group, b: Group, higher: bool | None, warnings: list[str]) -> Pair:
     if min(a_worlds.count(w) for w in shared) < 2 and min(b_worlds.count(w) for w in shared) < 2:
         improvement = dataclasses.replace(improvement, ci=None)  # one run a side: nothing to resample
     return Pair(a.label, b.label, improvement)
-
-
-# -- plots --------------------------------------------------------------------------------
-
-
-def _curves(group: Group) -> tuple[np.ndarray, np.ndarray] | None:
-    """(steps, values[run, step]) on the evaluation steps every run of the group has."""
-    series = [r.curve for r in group.runs if len(r.curve)]
-    if not series:
-        return None
-    common = sorted(set.intersection(*(set(s.steps) for s in series)))
-    if not common:
-        return None
-    values = np.array([[dict(zip(s.steps, s.values, strict=True))[t] for t in common] for s in series])
-    return np.array(common), values
-
-
-def plot(comparison: Comparison, path: str | Path, *, protect: Iterable[str | Path] = ()) -> Path:
-    """Learning curves (periodic evaluation vs env steps, mean and 95% bootstrap band per
-    group) beside the per-group scores (IQM with its interval, one dot per run); PNG.
-
-    ``protect``: files the PNG must not replace (the store's, see :func:`navrl.store.urls.store_files`).
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from navrl.pictures import save_figure
-
-    path = Path(path)
-    metric = comparison.metric.replace("_", " ")
-    fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.8), width_ratios=(3, 2))
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for i, g in enumerate(comparison.groups):
-        color = colors[i % len(colors)]
-        curves = _curves(g)
-        if curves is not None:
-            steps, values = curves
-            mean = values.mean(axis=0)
-            band = np.array(
-                [bootstrap_ci(values[:, j], lambda s: s.mean(axis=1), seed=j) for j in range(len(steps))]
-            )
-            left.plot(
-                steps, mean, color=color, label=f"G{i + 1}: {_short_label(g.settings)} (n={len(g.runs)})"
-            )
-            left.fill_between(steps, band[:, 0], band[:, 1], color=color, alpha=0.2, linewidth=0)
-        right.bar(i, g.iqm, color=color, alpha=0.7)
-        if g.iqm_ci is not None:
-            lo, hi = g.iqm_ci
-            right.errorbar(i, g.iqm, yerr=[[g.iqm - lo], [hi - g.iqm]], color="black", capsize=4)
-        right.scatter(np.full(len(g.runs), i), [r.score for r in g.runs], color="black", s=12, zorder=3)
-    left.set_xlabel("env steps")
-    left.set_ylabel(f"{metric} (periodic validation)")
-    left.set_title("learning curves: mean and 95% bootstrap CI")
-    left.grid(alpha=0.3)
-    left.legend(fontsize=7, loc="best")
-    right.set_xticks(range(len(comparison.groups)), list(group_ids(comparison).values()))
-    right.set_ylabel(f"{metric} ({comparison.source} evaluation)")
-    right.set_title("IQM with 95% stratified-bootstrap CI; dots: runs")
-    right.grid(alpha=0.3, axis="y")
-    if comparison.metric.endswith("_rate") or comparison.metric == "spl":
-        for ax in (left, right):
-            ax.set_ylim(-0.02, 1.02)
-    fig.tight_layout()
-    return save_figure(fig, path, protect=protect, dpi=110)

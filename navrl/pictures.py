@@ -7,13 +7,14 @@ import math
 import textwrap
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
 matplotlib.use("Agg")  # files and arrays only: never open a window
 
 import matplotlib.pyplot as plt
+import numpy as np
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
@@ -23,6 +24,9 @@ from navrl.outputs import PathLike, atomic_output, cannot_write, check_output
 from navrl.recording import EpisodeTrace
 from navrl.sim.render import Snapshot, draw_map, figure
 from navrl.sim.worlds import World
+
+if TYPE_CHECKING:
+    from navrl.compare import Comparison, Group
 
 OUTCOME_COLORS = {"success": "#2ca02c", "collision": "#d62728", "timeout": "#ff7f0e"}
 """Trajectory colours by episode outcome."""
@@ -255,3 +259,67 @@ def render_recording(
         rec.world, traces, output, goal_radius_m=rec.goal_radius_m, title=title, protect=protect
     )
     return picture_summary(Path(output), traces, world=rec.world.name, recorded_episodes=len(rec.traces))
+
+
+# ---------------------------------------------------------------------------------------
+# navrl compare --plot
+# ---------------------------------------------------------------------------------------
+
+
+def _curves(group: Group) -> tuple[np.ndarray, np.ndarray] | None:
+    """(steps, values[run, step]) on the evaluation steps every run of the group has."""
+    series = [r.curve for r in group.runs if len(r.curve)]
+    if not series:
+        return None
+    common = sorted(set.intersection(*(set(s.steps) for s in series)))
+    if not common:
+        return None
+    values = np.array([[dict(zip(s.steps, s.values, strict=True))[t] for t in common] for s in series])
+    return np.array(common), values
+
+
+def plot_comparison(comparison: Comparison, path: str | Path, *, protect: Iterable[str | Path] = ()) -> Path:
+    """Learning curves (periodic evaluation vs env steps, mean and 95% bootstrap band per
+    group) beside the per-group scores (IQM with its interval, one dot per run); PNG.
+
+    ``protect``: files the PNG must not replace (the store's, see :func:`navrl.store.urls.store_files`).
+    """
+    from navrl.compare import group_ids, short_label
+    from navrl.stats import bootstrap_ci
+
+    path = Path(path)
+    metric = comparison.metric.replace("_", " ")
+    fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.8), width_ratios=(3, 2))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, g in enumerate(comparison.groups):
+        color = colors[i % len(colors)]
+        curves = _curves(g)
+        if curves is not None:
+            steps, values = curves
+            mean = values.mean(axis=0)
+            band = np.array(
+                [bootstrap_ci(values[:, j], lambda s: s.mean(axis=1), seed=j) for j in range(len(steps))]
+            )
+            left.plot(
+                steps, mean, color=color, label=f"G{i + 1}: {short_label(g.settings)} (n={len(g.runs)})"
+            )
+            left.fill_between(steps, band[:, 0], band[:, 1], color=color, alpha=0.2, linewidth=0)
+        right.bar(i, g.iqm, color=color, alpha=0.7)
+        if g.iqm_ci is not None:
+            lo, hi = g.iqm_ci
+            right.errorbar(i, g.iqm, yerr=[[g.iqm - lo], [hi - g.iqm]], color="black", capsize=4)
+        right.scatter(np.full(len(g.runs), i), [r.score for r in g.runs], color="black", s=12, zorder=3)
+    left.set_xlabel("env steps")
+    left.set_ylabel(f"{metric} (periodic validation)")
+    left.set_title("learning curves: mean and 95% bootstrap CI")
+    left.grid(alpha=0.3)
+    left.legend(fontsize=7, loc="best")
+    right.set_xticks(range(len(comparison.groups)), list(group_ids(comparison).values()))
+    right.set_ylabel(f"{metric} ({comparison.source} evaluation)")
+    right.set_title("IQM with 95% stratified-bootstrap CI; dots: runs")
+    right.grid(alpha=0.3, axis="y")
+    if comparison.metric.endswith("_rate") or comparison.metric == "spl":
+        for ax in (left, right):
+            ax.set_ylim(-0.02, 1.02)
+    fig.tight_layout()
+    return save_figure(fig, path, protect=protect, dpi=110)

@@ -13,10 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from navrl.compare import compare, plot
+from navrl.compare import compare
 from navrl.config import RunConfig, apply_overrides, to_dict
 from navrl.errors import NavrlError
 from navrl.evaluate import EvalResult, eval_seed, validation_seed
+from navrl.pictures import plot_comparison as plot
 from navrl.stats import iqm
 from navrl.store import EpisodeResult, Store
 from tests.helpers import cli
@@ -346,12 +347,12 @@ def test_cli_on_an_empty_store(tmp_path: Path) -> None:
 
 
 def test_plot_legend_drops_the_prefix_every_key_shares() -> None:
-    from navrl.compare import _short_label
+    from navrl.compare import short_label
 
     assert (
-        _short_label({"dqn.double": False, "dqn.replay.enabled": True}) == "double=false replay.enabled=true"
+        short_label({"dqn.double": False, "dqn.replay.enabled": True}) == "double=false replay.enabled=true"
     )
-    assert _short_label({"dqn.lr": 0.001, "algo": "dqn"}) == "dqn.lr=0.001 algo=dqn"
+    assert short_label({"dqn.lr": 0.001, "algo": "dqn"}) == "dqn.lr=0.001 algo=dqn"
 
 
 def test_a_run_never_trained_says_so(store: Store) -> None:

@@ -61,7 +61,7 @@ def compare(
 ) -> None:
     """Runs side by side, groups across seeds: IQM with bootstrap CIs, mean ± SE, P(A better than B)."""
     from navrl.compare import compare as compare_runs
-    from navrl.compare import plot as plot_comparison
+    from navrl.pictures import plot_comparison
 
     with user_errors(), _open_store(store) as st:
         protect = guard_outputs({"--plot": plot}, store=st.url, suffix=".png")  # before the work, not after
