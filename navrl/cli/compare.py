@@ -73,7 +73,7 @@ def compare(
     if as_json:
         print_json(result.to_dict() | {"plot": None if plot is None else str(plot)})
     elif markdown:
-        from navrl.compare import to_markdown
+        from navrl.cli.views import to_markdown
 
         typer.echo(to_markdown(result))
     else:

@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import json
+import math
+from typing import TYPE_CHECKING
 
 from rich.markup import escape
 from rich.table import Table
 
 from navrl.cli.app import console, err_console
+
+if TYPE_CHECKING:  # navrl.compare loads the evaluation and the simulator: only when comparing
+    from navrl.compare import Comparison, Group, Pair
 
 
 def print_evaluation(ev: dict, *, title: str) -> None:
@@ -47,18 +52,9 @@ def sparkline(values: list[float], lo: float | None = None, hi: float | None = N
 
 def print_comparison(c) -> None:
     """The tables of `navrl compare`: runs, the settings that differ, groups, pairs."""
-    from navrl.compare import (
-        direction,
-        format_ci,
-        format_mean_se,
-        format_p_value,
-        format_pair,
-        group_ids,
-        pair_heading,
-        run_settings,
-        scores_line,
-    )
-    from navrl.compare import format_value as fmt
+    from navrl.compare import group_ids, run_settings
+
+    fmt = format_value
 
     def table(*heads: str, title: str) -> Table:
         """Columns fold rather than cut: a narrow terminal or a pipe never loses a number."""
@@ -225,3 +221,81 @@ def print_worlds(rows: list[dict]) -> None:
             r["description"],
         )
     console.print(table)
+
+
+# -- navrl compare --markdown, and the pieces of its text ----------------------------------
+
+
+def format_value(metric: str, value: float | None) -> str:
+    """A metric's value as the tables print it: rates in %, SPL to 3 places, the rest to 2."""
+    if value is None or math.isnan(value):
+        return "-"
+    if metric.endswith("_rate"):
+        return f"{value:.1%}"
+    return f"{value:.3f}" if metric == "spl" else f"{value:.2f}"
+
+
+def to_markdown(comparison: Comparison) -> str:
+    """The group and pair tables as GitHub markdown (for a README or a paper's notes)."""
+    from navrl.compare import group_ids
+
+    c, m = comparison, comparison.metric
+    gid = group_ids(c)
+    lines = [
+        f"| group | settings | runs | IQM {m} [95% CI] | mean ± SE |",
+        "|---|---|---:|---|---|",
+    ]
+    for g in c.groups:
+        settings = " ".join(f"`{part}`" for part in g.label.split(" "))
+        lines.append(
+            f"| {gid[g.label]} | {settings} | {len(g.runs)} | "
+            f"{format_value(m, g.iqm)} {format_ci(m, g.iqm_ci)} | {format_mean_se(m, g)} |"
+        )
+    if c.pairs:
+        lines += ["", f"| A | B | {pair_heading(c)} [95% CI] | Mann–Whitney p |", "|---|---|---|---:|"]
+        for p in c.pairs:
+            lines.append(f"| {gid[p.a]} | {gid[p.b]} | {format_pair(p)} | {format_p_value(p)} |")
+    runs = f"{len(c.runs)} run{'s' if len(c.runs) != 1 else ''}"
+    lines += ["", f"{scores_line(c)}; {runs}, {direction(c)}."]
+    return "\n".join(lines)
+
+
+def direction(c: Comparison) -> str:
+    if c.higher_is_better is None:
+        return "neither higher nor lower is better"
+    return f"{'higher' if c.higher_is_better else 'lower'} is better"
+
+
+def pair_heading(c: Comparison) -> str:
+    return "P(A higher than B)" if c.higher_is_better is None else "P(A better than B)"
+
+
+def format_ci(metric: str, ci: tuple[float, float] | None) -> str:
+    return "[-]" if ci is None else f"[{format_value(metric, ci[0])}, {format_value(metric, ci[1])}]"
+
+
+def format_mean_se(metric: str, g: Group) -> str:
+    se = "" if math.isnan(g.se) else f" ± {format_value(metric, g.se)}"
+    return f"{format_value(metric, g.mean)}{se}"
+
+
+def format_pair(p: Pair) -> str:
+    if p.improvement is None:
+        return "- (no world in common)"
+    ci = "[-]" if p.ci is None else f"[{p.ci[0]:.2f}, {p.ci[1]:.2f}]"
+    return f"{p.improvement.probability:.2f} {ci}"
+
+
+def format_p_value(p: Pair) -> str:
+    return "-" if p.improvement is None else f"{p.improvement.p_value:.3f}"
+
+
+def scores_line(c: Comparison) -> str:
+    """Which evaluations the scores come from, and how many episodes they had."""
+    kind = {"test": "test (navrl eval)", "final": "final periodic (validation)", "best": "best periodic"}
+    episodes = sorted({r.scored_by.episodes for r in c.runs})
+    counts = "/".join(map(str, episodes))
+    return f"scores: {c.metric} of each run's {kind[c.source]} evaluation, {counts} episodes"
+
+
+# -- choosing runs ------------------------------------------------------------------------

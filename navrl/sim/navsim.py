@@ -1,0 +1,373 @@
+"""NavSim, the batched navigation engine: N robots, each in its own tile of one pybullet world,
+all state in numpy arrays, all lidar rays of a step traced in one batched call. The gymnasium
+envs (:mod:`navrl.sim.env`) are thin views over it.
+
+Shapes: ``N`` robots, ``B`` beams, ``O`` observation size (``sim.obs_layout.size``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+
+from navrl.config import SimConfig, apply_overrides
+from navrl.sim.bullet import SCAN_HEIGHT_M, BulletWorld, box_outline
+from navrl.sim.robot import ActionMap, Lidar, ObsLayout, integrate_unicycle
+from navrl.sim.task import (
+    LAYOUT_ATTEMPTS,
+    FreeSpace,
+    check_task_fits,
+    free_space,
+    no_room_error,
+    reward,
+    sample_start_goal,
+)
+from navrl.sim.worlds import (
+    EMPTY_LAYOUT,
+    GRID_RESOLUTION_M,
+    WALL_THICKNESS_M,
+    Layout,
+    clearance_grid,
+    draw_layout,
+    get_world,
+    with_layout_clearance,
+)
+
+_NO_OUTCOME = None
+TILE_GAP_M = 1.0
+"""Extra space between neighbouring tiles, beyond the lidar's reach (m)."""
+
+
+def make_config(
+    config: SimConfig | None = None,
+    *,
+    world: str | None = None,
+    action: str | None = None,
+    overrides: dict[str, Any] | Sequence[str] | None = None,
+) -> SimConfig:
+    """A SimConfig from a base config, the two common choices, and dotted-key overrides."""
+    cfg = config or SimConfig()
+    quick = {k: v for k, v in (("world", world), ("action", action)) if v is not None}
+    if quick:
+        cfg = apply_overrides(cfg, quick)
+    if overrides:
+        cfg = apply_overrides(cfg, overrides)
+    return cfg
+
+
+class NavSim:
+    """N robots in N tiles of one pybullet world: the batched engine behind both envs.
+
+    Each robot has its own generator (``rngs[i]``) for layouts, start/goal and sensor noise,
+    so its trajectory does not depend on the others.
+    """
+
+    def __init__(self, config: SimConfig, num_robots: int) -> None:
+        if num_robots < 1:
+            raise ValueError(f"num_robots must be >= 1, got {num_robots}")
+        self.config = config
+        self.world = get_world(config.world)
+        check_task_fits(config, self.world)
+        self.n = num_robots
+        self.actions = ActionMap(config)
+        self.lidar = Lidar(config.lidar)
+        robot, task = config.robot, config.task
+        self.obs_layout = ObsLayout.of(config)
+        self.observation_space = self.obs_layout.space(robot, math.hypot(*self.world.size_m))
+        # Sub-steps keep every move shorter than half the footprint radius: no tunnelling.
+        fastest = max(abs(robot.v_min_mps), robot.v_max_mps) * robot.control_period_s
+        self.substeps = max(1, math.ceil(fastest / (0.5 * robot.radius_m)))
+        self.rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(num_robots)]
+
+        self.bullet = BulletWorld(ray_threads=config.ray_threads)
+        pitch = max(self.world.size_m) + 2 * (WALL_THICKNESS_M + config.lidar.max_range_m) + TILE_GAP_M
+        cols = math.ceil(math.sqrt(num_robots))
+        self.origin_N2 = np.array([[(i % cols) * pitch, (i // cols) * pitch] for i in range(num_robots)])
+        self._build_tiles()
+
+        fixed_boxes, fixed_cylinders = [*self.world.walls, *self.world.boxes], list(self.world.cylinders)
+        self._fixed_clearance = clearance_grid(self.world, fixed_boxes, fixed_cylinders)
+        self._fixed_space = free_space(self._fixed_clearance, self.world, robot.radius_m, task.clearance_m)
+        # free_space compares clearances with at most this; farther cells need no exact value.
+        self._clearance_reach_m = robot.radius_m + task.clearance_m + GRID_RESOLUTION_M
+
+        n = num_robots
+        self.x, self.y, self.yaw = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.goal_x, self.goal_y = np.zeros(n), np.zeros(n)
+        self.last_v, self.last_w = np.zeros(n), np.zeros(n)
+        self.dist = np.zeros(n)
+        self.path_m = np.zeros(n)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.ranges_NB = np.full((n, config.lidar.n_beams), config.lidar.max_range_m)
+        self.true_ranges_NB = self.ranges_NB.copy()
+        self.layouts: list[Layout | None] = [None] * n
+
+    # -- construction ------------------------------------------------------------------
+
+    def _build_tiles(self) -> None:
+        """Per tile: one static mesh body for the walls and fixed boxes, a capsule per fixed
+        cylinder, one body per random obstacle (parked until an episode places it), a robot."""
+        b, w = self.bullet, self.world
+        fixed = [box_outline(*box.size_m, *box.center_m, box.yaw_rad) for box in (*w.walls, *w.boxes)]
+        self.robot_ids: list[int] = []
+        self.random_box_ids: list[list[int]] = []
+        self.random_cyl_ids: list[list[int]] = []
+        for ox, oy in self.origin_N2:
+            b.add_obstacles(fixed, float(ox), float(oy))
+            for c in w.cylinders:
+                b.add_cylinder(c.radius_m, ox + c.center_m[0], oy + c.center_m[1])
+            boxes = [b.add_obstacles([box_outline(*size)]) for size in w.random.boxes_m]
+            cyls = [b.add_cylinder(r) for r in w.random.cylinders_m]
+            for body in (*boxes, *cyls):
+                b.park(body)
+            self.random_box_ids.append(boxes)
+            self.random_cyl_ids.append(cyls)
+            self.robot_ids.append(b.add_robot(float(ox), float(oy), self.config.robot.radius_m))
+
+    # -- episodes ----------------------------------------------------------------------
+
+    def _place_layout(self, i: int, layout: Layout) -> None:
+        """Move tile i's random obstacles to the layout's poses; park those it leaves out."""
+        ox, oy = self.origin_N2[i]
+        for j, body in enumerate(self.random_box_ids[i]):
+            if j < len(layout.box_xy):
+                self.bullet.move(body, ox + layout.box_xy[j, 0], oy + layout.box_xy[j, 1], layout.box_yaw[j])
+            else:
+                self.bullet.park(body)
+        for j, body in enumerate(self.random_cyl_ids[i]):
+            if j < len(layout.cylinder_xy):
+                self.bullet.move(body, ox + layout.cylinder_xy[j, 0], oy + layout.cylinder_xy[j, 1])
+            else:
+                self.bullet.park(body)
+
+    def _layout_space(self, layout: Layout) -> FreeSpace:
+        if len(layout.box_xy) + len(layout.cylinder_xy) == 0:
+            return self._fixed_space
+        clearance = with_layout_clearance(self._fixed_clearance, self.world, layout, self._clearance_reach_m)
+        return free_space(clearance, self.world, self.config.robot.radius_m, self.config.task.clearance_m)
+
+    def _draw_episode(
+        self, rng: np.random.Generator, options: dict[str, Any]
+    ) -> tuple[Layout, tuple[float, float, float, float, float]]:
+        """A layout and a (start x, y, yaw, goal x, y) that fits it, from options or drawn."""
+        for _ in range(LAYOUT_ATTEMPTS):
+            layout = draw_layout(self.world, rng) if options.get("layout", True) else EMPTY_LAYOUT
+            if "start" in options and "goal" in options:
+                (sx, sy, syaw), (gx, gy) = options["start"], options["goal"]
+                return layout, (float(sx), float(sy), float(syaw), float(gx), float(gy))
+            sample = sample_start_goal(self._layout_space(layout), self.config.task.min_goal_distance_m, rng)
+            if sample is not None:
+                if "start" in options:
+                    sample = (*(float(v) for v in options["start"]), sample[3], sample[4])
+                if "goal" in options:
+                    sample = (*sample[:3], *(float(v) for v in options["goal"]))
+                return layout, sample
+        raise no_room_error(self.world)
+
+    def reset_robots(
+        self, idx: Sequence[int] | np.ndarray, options: dict[str, Any] | None = None
+    ) -> np.ndarray:
+        """Start a new episode for robots ``idx``; returns their observations (len(idx), O).
+
+        ``options`` (for scripted episodes; applied to every robot in idx): ``"start"``:
+        (x, y, yaw) in the arena frame (m, rad); ``"goal"``: (x, y) (m); ``"layout": False``
+        leaves the random obstacles out of the world.
+        """
+        options = options or {}
+        idx = np.asarray(idx, dtype=np.int64)
+        for i in idx:
+            layout, (sx, sy, syaw, gx, gy) = self._draw_episode(self.rngs[i], options)
+            self._place_layout(i, layout)
+            self.layouts[i] = layout
+            self.x[i], self.y[i], self.yaw[i] = sx, sy, (syaw + math.pi) % (2 * math.pi) - math.pi
+            self.goal_x[i], self.goal_y[i] = gx, gy
+            self.last_v[i] = self.last_w[i] = 0.0
+            self.path_m[i] = 0.0
+            self.steps[i] = 0
+        self.bullet.place_robots(
+            [self.robot_ids[i] for i in idx.tolist()],
+            self.origin_N2[idx, 0] + self.x[idx],
+            self.origin_N2[idx, 1] + self.y[idx],
+        )
+        self.dist[idx] = np.hypot(self.goal_x[idx] - self.x[idx], self.goal_y[idx] - self.y[idx])
+        self._scan(idx)
+        return self._observe(idx)
+
+    # -- stepping ----------------------------------------------------------------------
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Advance every robot one control period.
+
+        Returns obs (N, O), reward, terminated, truncated (N,) and info arrays: ``outcome``
+        (object: 'success' / 'collision' / 'timeout' / None), ``distance_to_goal_m``,
+        ``path_length_m``.
+        """
+        v_N, w_N = self.actions.commands(actions)
+        if len(v_N) != self.n:
+            raise ValueError(f"expected {self.n} actions, got {len(v_N)}")
+        collided = self._move(v_N, w_N)
+        self.steps += 1
+        w_prev_N = self.last_w
+        self.last_v, self.last_w = v_N, w_N
+        d_prev = self.dist
+        self.dist = np.hypot(self.goal_x - self.x, self.goal_y - self.y)
+        self._scan(None)
+        task = self.config.task
+        success = ~collided & (self.dist <= task.goal_radius_m)
+        terminated = collided | success
+        truncated = ~terminated & (self.steps >= task.max_steps)
+        r = reward(
+            self.config.reward,
+            d_prev_N=d_prev,
+            d_now_N=self.dist,
+            min_range_N=self.true_ranges_NB.min(axis=1),
+            v_N=v_N,
+            w_N=w_N,
+            w_prev_N=w_prev_N,
+            omega_max_radps=self.config.robot.omega_max_radps,
+            success_N=success,
+            collision_N=collided,
+            robot_radius_m=self.config.robot.radius_m,
+        )
+        outcome = np.empty(self.n, dtype=object)  # all None
+        if terminated.any() or truncated.any():
+            outcome[success] = "success"
+            outcome[collided] = "collision"
+            outcome[truncated] = "timeout"
+        info = {
+            "outcome": outcome,
+            "distance_to_goal_m": self.dist.copy(),
+            "path_length_m": self.path_m.copy(),
+        }
+        return self._observe(None), r, terminated, truncated, info
+
+    def _move(self, v_N: np.ndarray, w_N: np.ndarray) -> np.ndarray:
+        """Drive every robot for one control period, in sub-steps; a robot stops where it
+        first touches something. Returns which robots collided (N,)."""
+        dt = self.config.robot.control_period_s / self.substeps
+        collided = np.zeros(self.n, dtype=bool)
+        for k in range(self.substeps):
+            # Everyone moves in the first sub-step; afterwards only those still free.
+            sel: slice | np.ndarray = slice(None) if k == 0 else np.flatnonzero(~collided)
+            ids = self.robot_ids if k == 0 else [self.robot_ids[i] for i in sel.tolist()]  # type: ignore[union-attr]
+            if not ids:
+                break
+            x, y = self.x[sel], self.y[sel]
+            nx, ny, nyaw = integrate_unicycle(x, y, self.yaw[sel], v_N[sel], w_N[sel], dt)
+            self.path_m[sel] += np.hypot(nx - x, ny - y)
+            self.x[sel], self.y[sel], self.yaw[sel] = nx, ny, nyaw
+            self.bullet.place_robots(ids, self.origin_N2[sel, 0] + nx, self.origin_N2[sel, 1] + ny)
+            self.bullet.update_contacts()
+            collided[sel] = self.bullet.touching(ids)
+        return collided
+
+    # -- sensing -----------------------------------------------------------------------
+
+    def _scan(self, idx: np.ndarray | None) -> None:
+        """Trace the lidar of robots idx (None: all); store true and measured ranges."""
+        sel = slice(None) if idx is None else idx
+        origins, ends = self.lidar.rays(
+            self.origin_N2[sel, 0] + self.x[sel],
+            self.origin_N2[sel, 1] + self.y[sel],
+            self.yaw[sel],
+            SCAN_HEIGHT_M,
+        )
+        true = self.bullet.cast_rays(origins, ends).reshape(-1, self.config.lidar.n_beams)
+        true *= self.lidar.max_range_m
+        self.true_ranges_NB[sel] = true
+        for row, i in enumerate(range(self.n) if idx is None else idx.tolist()):
+            self.ranges_NB[i] = self.lidar.measure(true[row], self.rngs[i])
+
+    def _observe(self, idx: np.ndarray | None) -> np.ndarray:
+        """Observations (len(idx), O) of robots idx (None: all), laid out as ``obs_layout``."""
+        lay = self.obs_layout
+        sel = slice(None) if idx is None else idx
+        x, y, yaw = self.x[sel], self.y[sel], self.yaw[sel]
+        obs = np.empty((len(x), lay.size), dtype=np.float32)
+        np.multiply(self.ranges_NB[sel], 1.0 / lay.max_range_m, out=obs[:, lay.lidar], casting="same_kind")
+        bearing = np.arctan2(self.goal_y[sel] - y, self.goal_x[sel] - x) - yaw
+        # The scalar features, in obs_layout order (goal_distance, goal_cos, goal_sin, [last command]).
+        extra = obs[:, lay.goal_distance :].T
+        extra[0] = self.dist[sel] * (1.0 / lay.goal_distance_scale_m)
+        extra[1] = np.cos(bearing)
+        extra[2] = np.sin(bearing)
+        if lay.last_command:
+            extra[3] = self.last_v[sel] * (1.0 / lay.v_max_mps)
+            extra[4] = self.last_w[sel] * (1.0 / lay.omega_max_radps)
+        return obs
+
+    # -- saving and restoring ---------------------------------------------------------
+
+    _ARRAYS = (
+        "x",
+        "y",
+        "yaw",
+        "goal_x",
+        "goal_y",
+        "last_v",
+        "last_w",
+        "dist",
+        "path_m",
+        "steps",
+        "ranges_NB",
+        "true_ranges_NB",
+    )
+
+    def state(self) -> dict[str, Any]:
+        """Everything needed to continue exactly: poses, goals, layouts, counters, sensor
+        readings and every robot's generator. Plain data: numpy arrays, ints, strings."""
+        if any(layout is None for layout in self.layouts):
+            raise RuntimeError("NavSim.state() before every robot has been reset")
+        return {
+            "num_robots": self.n,
+            "world": self.world.name,
+            **{name: getattr(self, name).copy() for name in self._ARRAYS},
+            "layouts": [
+                {
+                    "box_xy": lay.box_xy.copy(),
+                    "box_yaw": lay.box_yaw.copy(),
+                    "cylinder_xy": lay.cylinder_xy.copy(),
+                }
+                for lay in self.layouts  # type: ignore[union-attr]
+            ],
+            "rngs": [rng.bit_generator.state for rng in self.rngs],
+        }
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`state` of a NavSim built with the same config."""
+        if int(state["num_robots"]) != self.n or state["world"] != self.world.name:
+            raise ValueError(
+                f"state of {state['num_robots']} robots in world '{state['world']}' cannot load into "
+                f"{self.n} robots in world '{self.world.name}'"
+            )
+        for name in self._ARRAYS:
+            value = np.asarray(state[name])
+            current = getattr(self, name)
+            if value.shape != current.shape:
+                raise ValueError(f"state field {name} has shape {value.shape}, expected {current.shape}")
+            setattr(self, name, value.astype(current.dtype, copy=True))
+        for i, (lay, rng_state) in enumerate(zip(state["layouts"], state["rngs"], strict=True)):
+            layout = Layout(
+                np.asarray(lay["box_xy"], dtype=np.float64).reshape(-1, 2),
+                np.asarray(lay["box_yaw"], dtype=np.float64).reshape(-1),
+                np.asarray(lay["cylinder_xy"], dtype=np.float64).reshape(-1, 2),
+            )
+            self._place_layout(i, layout)
+            self.layouts[i] = layout
+            rng = np.random.Generator(np.random.PCG64())
+            rng.bit_generator.state = rng_state
+            self.rngs[i] = rng
+        self.bullet.place_robots(self.robot_ids, self.origin_N2[:, 0] + self.x, self.origin_N2[:, 1] + self.y)
+
+    def observations(self) -> np.ndarray:
+        """The current observation of every robot (N, O), as the last step or reset returned it."""
+        return self._observe(None)
+
+    def close(self) -> None:
+        self.bullet.close()
