@@ -50,35 +50,54 @@ def sparkline(values: list[float], lo: float | None = None, hi: float | None = N
     )
 
 
+def _folding_table(*heads: str, title: str) -> Table:
+    """Columns fold rather than cut: a narrow terminal or a pipe never loses a number."""
+    t = Table(title=title)
+    for head in heads:
+        t.add_column(head, overflow="fold")
+    return t
+
+
+def _sct(e) -> str:
+    """Success / collision / timeout in whole percent."""
+    return "/".join(f"{100 * rate:.0f}" for rate in (e.success_rate, e.collision_rate, e.timeout_rate))
+
+
+def _wall(seconds: float | None) -> str:
+    if seconds is None:
+        return "-"
+    return f"{seconds:.0f} s" if seconds < 60 else f"{seconds / 60:.1f} min"
+
+
 def print_comparison(c) -> None:
     """The tables of `navrl compare`: runs, the settings that differ, groups, pairs."""
-    from navrl.compare import group_ids, run_settings
+    from navrl.compare import group_ids
 
-    fmt = format_value
-
-    def table(*heads: str, title: str) -> Table:
-        """Columns fold rather than cut: a narrow terminal or a pipe never loses a number."""
-        t = Table(title=title)
-        for head in heads:
-            t.add_column(head, overflow="fold")
-        return t
-
-    def sct(e) -> str:
-        """Success / collision / timeout in whole percent."""
-        return "/".join(f"{100 * rate:.0f}" for rate in (e.success_rate, e.collision_rate, e.timeout_rate))
-
-    def wall(seconds: float | None) -> str:
-        if seconds is None:
-            return "-"
-        return f"{seconds:.0f} s" if seconds < 60 else f"{seconds / 60:.1f} min"
-
-    m = c.metric
     gid = group_ids(c)
+    console.print(_runs_table(c, gid))
+    if c.differing:
+        console.print(_settings_table(c))
+    console.print(_groups_table(c, gid))
+    if c.pairs:
+        pairs = _folding_table(
+            "A", "B", f"{pair_heading(c)} [95% CI]", "Mann–Whitney p", title="probability of improvement"
+        )
+        for p in c.pairs:
+            pairs.add_row(gid[p.a], gid[p.b], format_pair(p), format_p_value(p))
+        console.print(pairs)
+    hint = "" if c.source == "test" else "; `navrl eval RUN` scores runs on test episodes"
+    console.print(escape(scores_line(c)) + hint, highlight=False)
+
+
+def _runs_table(c, gid: dict[str, str]) -> Table:
+    m = c.metric
     where = {(r.run.algo, r.run.world) for r in c.runs}
     vary = len(where) > 1  # algorithm and world get a column when they vary, else the title says them
     title = "runs" if vary else "runs: {} in {}".format(*next(iter(where)))
     heads = ["id", "name", "group", *(["algo, world"] if vary else []), "seed", "steps", "wall", "sps"]
-    runs = table(*heads, "final S/C/T % · R", "best S/C/T % · R @step", "test S/C/T %", "score", title=title)
+    runs = _folding_table(
+        *heads, "final S/C/T % · R", "best S/C/T % · R @step", "test S/C/T %", "score", title=title
+    )
     for r in c.runs:
         runs.add_row(
             str(r.run.id),
@@ -87,23 +106,31 @@ def print_comparison(c) -> None:
             *([f"{r.run.algo}, {escape(r.run.world)}"] if vary else []),
             str(r.run.seed),
             f"{r.run.steps_done:,}",
-            wall(r.wall_s),
+            _wall(r.wall_s),
             "-" if r.sps is None else f"{r.sps:,.0f}",
-            "-" if r.final is None else f"{sct(r.final)} · {r.final.mean_return:.1f}",
-            "-" if r.best is None else f"{sct(r.best)} · {r.best.mean_return:.1f} @{r.best.step:,}",
-            "-" if r.test is None else sct(r.test),
-            fmt(m, r.score),
+            "-" if r.final is None else f"{_sct(r.final)} · {r.final.mean_return:.1f}",
+            "-" if r.best is None else f"{_sct(r.best)} · {r.best.mean_return:.1f} @{r.best.step:,}",
+            "-" if r.test is None else _sct(r.test),
+            format_value(m, r.score),
         )
-    console.print(runs)
-    if c.differing:
-        settings = table("id", *c.differing, title="settings that differ between these runs")
-        for r in c.runs:
-            flat = run_settings(r.run)
-            settings.add_row(
-                str(r.run.id), *(escape(json.dumps(flat[k])) if k in flat else "-" for k in c.differing)
-            )
-        console.print(settings)
-    groups = table(
+    return runs
+
+
+def _settings_table(c) -> Table:
+    from navrl.compare import run_settings
+
+    settings = _folding_table("id", *c.differing, title="settings that differ between these runs")
+    for r in c.runs:
+        flat = run_settings(r.run)
+        settings.add_row(
+            str(r.run.id), *(escape(json.dumps(flat[k])) if k in flat else "-" for k in c.differing)
+        )
+    return settings
+
+
+def _groups_table(c, gid: dict[str, str]) -> Table:
+    m = c.metric
+    groups = _folding_table(
         "group", "settings", "runs", f"IQM {m} [95% CI]", "mean ± SE", title=f"groups ({direction(c)})"
     )
     for g in c.groups:
@@ -112,19 +139,10 @@ def print_comparison(c) -> None:
             gid[g.label],
             escape(g.label).replace(" ", "\n"),
             str(len(g.runs)),
-            f"{fmt(m, g.iqm)} {format_ci(m, g.iqm_ci)}",
+            f"{format_value(m, g.iqm)} {format_ci(m, g.iqm_ci)}",
             format_mean_se(m, g),
         )
-    console.print(groups)
-    if c.pairs:
-        pairs = table(
-            "A", "B", f"{pair_heading(c)} [95% CI]", "Mann–Whitney p", title="probability of improvement"
-        )
-        for p in c.pairs:
-            pairs.add_row(gid[p.a], gid[p.b], format_pair(p), format_p_value(p))
-        console.print(pairs)
-    hint = "" if c.source == "test" else "; `navrl eval RUN` scores runs on test episodes"
-    console.print(escape(scores_line(c)) + hint, highlight=False)
+    return groups
 
 
 def print_runs(rows: list[dict]) -> None:
