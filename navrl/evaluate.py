@@ -194,6 +194,61 @@ def evaluate_policy(
         evaluator.close()
 
 
+class _EpisodeBook:
+    """Which numbered episode each robot of an evaluation runs, and what it has earned so far:
+    robot i runs episode k with env seed ``seed + k``, and takes the next one when it ends."""
+
+    def __init__(self, sim: NavSim, n: int, *, episodes: int, seed: int, observer: EpisodeObserver | None):
+        self.sim, self.episodes, self.seed, self.observer = sim, episodes, seed, observer
+        self.running: list[int | None] = [None] * n  # the episode index each robot is running
+        self.returns = np.zeros(n)
+        self.straight = np.zeros(n)
+        self.next_episode = 0
+
+    def busy(self) -> bool:
+        return any(k is not None for k in self.running)
+
+    def start(self, i: int) -> None:
+        """Give robot ``i`` the next episode, or nothing when all have been handed out."""
+        if self.next_episode >= self.episodes:
+            self.running[i] = None
+            return
+        k = self.next_episode
+        self.running[i] = k
+        sim = self.sim
+        sim.rngs[i] = seeding.np_random(self.seed + k)[0]
+        self.next_episode += 1
+        sim.reset_robots([i])
+        self.returns[i] = 0.0
+        self.straight[i] = sim.dist[i]
+        if self.observer is not None:
+            self.observer.episode_started(k, self.seed + k, sim, i)
+
+    def stepped(self, actions: np.ndarray, extras: dict[str, np.ndarray], reward: np.ndarray) -> None:
+        self.returns += reward
+        if self.observer is not None:
+            for i, k in enumerate(self.running):
+                if k is not None:
+                    row = {name: value[i] for name, value in extras.items()}
+                    self.observer.stepped(k, self.sim, i, actions[i], row, float(reward[i]))
+
+    def finish(self, i: int, info: dict[str, Any]) -> tuple[int, EpisodeResult]:
+        """The result of the episode robot ``i`` just ended."""
+        k = self.running[i]
+        assert k is not None
+        result = EpisodeResult(
+            seed=self.seed + k,
+            outcome=info["outcome"][i],
+            episode_return=float(self.returns[i]),
+            steps=int(self.sim.steps[i]),
+            path_length_m=float(info["path_length_m"][i]),
+            optimal_distance_m=float(self.straight[i]),
+        )
+        if self.observer is not None:
+            self.observer.episode_ended(k, result.outcome, result.episode_return, result.path_length_m)
+        return k, result
+
+
 class Evaluator:
     """Runs evaluations of one sim config, keeping its NavSim from one evaluation to the next.
 
@@ -233,58 +288,24 @@ class Evaluator:
             raise ValueError(f"episodes must be >= 1, got {episodes}")
         n = min(self.parallel, episodes)
         sim = self._sim_for(n)
-        running: list[int | None] = [None] * n  # episode index each robot is running
-        returns = np.zeros(n)
-        straight = np.zeros(n)
+        book = _EpisodeBook(sim, n, episodes=episodes, seed=seed, observer=observer)
         results: dict[int, EpisodeResult] = {}
-        next_episode = 0
-
-        def start(i: int) -> None:
-            nonlocal next_episode
-            if next_episode >= episodes:
-                running[i] = None
-                return
-            k = next_episode
-            running[i] = k
-            sim.rngs[i] = seeding.np_random(seed + k)[0]
-            next_episode += 1
-            sim.reset_robots([i])
-            returns[i] = 0.0
-            straight[i] = sim.dist[i]
-            if observer is not None:
-                observer.episode_started(k, seed + k, sim, i)
-
         for i in range(n):
-            start(i)
+            book.start(i)
         obs = sim.observations()
-        while any(k is not None for k in running):
+        while book.busy():
             actions = policy(obs)
             extras: dict[str, np.ndarray] = {}
             if isinstance(actions, PolicyOutput):
                 actions, extras = actions
             obs, reward, terminated, truncated, info = sim.step(actions)
-            returns += reward
-            if observer is not None:
-                for i, k in enumerate(running):
-                    if k is not None:
-                        row = {name: value[i] for name, value in extras.items()}
-                        observer.stepped(k, sim, i, actions[i], row, float(reward[i]))
+            book.stepped(actions, extras, reward)
             ended = np.flatnonzero(terminated | truncated)
             for i in ended:
-                k = running[i]
-                if k is not None:
-                    results[k] = EpisodeResult(
-                        seed=seed + k,
-                        outcome=info["outcome"][i],
-                        episode_return=float(returns[i]),
-                        steps=int(sim.steps[i]),
-                        path_length_m=float(info["path_length_m"][i]),
-                        optimal_distance_m=float(straight[i]),
-                    )
-                    if observer is not None:
-                        r = results[k]
-                        observer.episode_ended(k, r.outcome, r.episode_return, r.path_length_m)
-                start(i)
+                if book.running[i] is not None:
+                    k, result = book.finish(i, info)
+                    results[k] = result
+                book.start(i)
             if ended.size:  # the robots that started a new episode see anew
                 obs = sim.observations()
         return EvalResult(
