@@ -408,25 +408,8 @@ def compare(
         raise NavrlError(f"--eval must be one of {', '.join(SOURCES)}, got '{source}'")
     chosen = select_runs(store, refs, where)
     found = {r.id: _score_run(store, r, metric) for r in chosen}
-    named = bool(refs)
     warnings: list[str] = []
-
-    missing = [r for r in chosen if found[r.id]["final"] is None and found[r.id]["test"] is None]
-    if missing and named:
-        r = missing[0]
-        if r.steps_done == 0:
-            raise NavrlError(
-                f"run {r.id} ({r.name}) has not been trained; train it with `navrl train {r.id}`"
-            )
-        raise NavrlError(
-            f"run {r.id} ({r.name}) has no evaluation to compare; evaluate it with `navrl eval {r.id}`"
-        )
-    if missing:
-        warnings.append("left out, no evaluation: " + ", ".join(f"{r.id} ({r.name})" for r in missing))
-        chosen = [r for r in chosen if r not in missing]
-        if not chosen:
-            raise NavrlError("nothing to compare: none of the matching runs has an evaluation")
-
+    chosen = _evaluated(chosen, found, named=bool(refs), warnings=warnings)
     if source == "auto":
         source = "test" if all(found[r.id]["test"] is not None for r in chosen) else "final"
     lacking = [r for r in chosen if found[r.id][source] is None]
@@ -434,28 +417,8 @@ def compare(
         r = lacking[0]
         fix = f"evaluate it with `navrl eval {r.id}`" if source == "test" else "it has no periodic evaluation"
         raise NavrlError(f"run {r.id} ({r.name}) has no {source} evaluation; {fix}")
-
     keys = _group_keys(chosen, group_by)
-    by_label: dict[str, tuple[dict[str, Any], list[RunScore]]] = {}
-    scores: list[RunScore] = []
-    for run in chosen:
-        settings = _settings(run, keys)
-        label = _label(settings)
-        f = found[run.id]
-        score = RunScore(
-            run=run,
-            group=label,
-            score=float(getattr(f[source], metric)),
-            scored_by=f[source],
-            final=f["final"],
-            best=f["best"],
-            test=f["test"],
-            wall_s=f["wall_s"],
-            curve=f["curve"],
-        )
-        scores.append(score)
-        by_label.setdefault(label, (settings, []))[1].append(score)
-    groups = [Group(label, settings, runs) for label, (settings, runs) in by_label.items()]
+    scores, groups = _grouped(chosen, found, keys, metric, source)
     higher = METRICS[metric]
     if len(groups) > MAX_PAIR_GROUPS:
         warnings.append(
@@ -475,6 +438,55 @@ def compare(
         pairs=pairs,
         warnings=warnings + _warnings(scores, groups, keys),
     )
+
+
+def _evaluated(
+    chosen: list[Run], found: dict[int, dict[str, Any]], *, named: bool, warnings: list[str]
+) -> list[Run]:
+    """The runs that have an evaluation to compare. A run named on the command line without one
+    is an error; one that only matched a filter is left out with a warning."""
+    missing = [r for r in chosen if found[r.id]["final"] is None and found[r.id]["test"] is None]
+    if missing and named:
+        r = missing[0]
+        if r.steps_done == 0:
+            raise NavrlError(
+                f"run {r.id} ({r.name}) has not been trained; train it with `navrl train {r.id}`"
+            )
+        raise NavrlError(
+            f"run {r.id} ({r.name}) has no evaluation to compare; evaluate it with `navrl eval {r.id}`"
+        )
+    if missing:
+        warnings.append("left out, no evaluation: " + ", ".join(f"{r.id} ({r.name})" for r in missing))
+        chosen = [r for r in chosen if r not in missing]
+        if not chosen:
+            raise NavrlError("nothing to compare: none of the matching runs has an evaluation")
+    return chosen
+
+
+def _grouped(
+    chosen: list[Run], found: dict[int, dict[str, Any]], keys: list[str], metric: str, source: str
+) -> tuple[list[RunScore], list[Group]]:
+    """Each run's score, and the runs grouped by the settings ``keys`` (in run order)."""
+    by_label: dict[str, tuple[dict[str, Any], list[RunScore]]] = {}
+    scores: list[RunScore] = []
+    for run in chosen:
+        settings = _settings(run, keys)
+        label = _label(settings)
+        f = found[run.id]
+        score = RunScore(
+            run=run,
+            group=label,
+            score=float(getattr(f[source], metric)),
+            scored_by=f[source],
+            final=f["final"],
+            best=f["best"],
+            test=f["test"],
+            wall_s=f["wall_s"],
+            curve=f["curve"],
+        )
+        scores.append(score)
+        by_label.setdefault(label, (settings, []))[1].append(score)
+    return scores, [Group(label, settings, runs) for label, (settings, runs) in by_label.items()]
 
 
 def _pair(a: Group, b: Group, higher: bool | None, warnings: list[str]) -> Pair:
