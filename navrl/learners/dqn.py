@@ -32,6 +32,7 @@ from navrl.learners.replay import (
     PrioritizedReplayBuffer,
     ReplayBuffer,
     Transitions,
+    make_replay,
 )
 from navrl.learners.state import check_state, cloned, numpy_generator_state, set_numpy_generator_state
 
@@ -126,6 +127,22 @@ class DQN:
         self.mirror = None if mirror is None else BatchMirror(mirror, self.device)
         """Mirrors half of every batch (the env's symmetry), or None."""
 
+        self._init_networks(seed)
+        self.adder = NStepAdder(n=config.replay.n_step, gamma=config.gamma)
+        self.buffer: ReplayBuffer | LatestBuffer = make_replay(
+            config.replay, obs_size=self.obs_size, action_shape=(), action_dtype=np.int64, device=self.device
+        )
+
+        self.step = 0
+        """Env transitions observed (all envs together)."""
+        self.updates = 0
+        """Gradient steps taken."""
+        self.rounds = 0
+        """Training rounds done (one every train_freq env steps past learning_starts)."""
+
+    def _init_networks(self, seed: int) -> None:
+        """The online network (seeded), its target, its average for the greedy policy, Adam."""
+        config = self.config
         with torch.random.fork_rng(devices=[]):  # seeded init without touching the global generator
             torch.manual_seed(seed)
             self.q_net = q_network(self.obs_size, self.n_actions, config.network, dueling=config.dueling)
@@ -144,32 +161,6 @@ class DQN:
         if config.policy_average_tau is not None:
             self.average_net = copy.deepcopy(self.q_net).requires_grad_(False)
             self._average_params = FlatParameters([self.average_net])
-
-        replay = config.replay
-        self.adder = NStepAdder(n=replay.n_step, gamma=config.gamma)
-        self.buffer: ReplayBuffer | LatestBuffer
-        shape = {
-            "capacity": replay.capacity,
-            "obs_size": self.obs_size,
-            "action_shape": (),
-            "device": self.device,
-        }
-        if not replay.enabled:
-            self.buffer = LatestBuffer(self.device)
-        elif replay.prioritized.enabled:
-            per = replay.prioritized
-            self.buffer = PrioritizedReplayBuffer(
-                alpha=per.alpha, epsilon=per.epsilon, action_dtype=np.int64, **shape
-            )
-        else:
-            self.buffer = ReplayBuffer(action_dtype=np.int64, **shape)
-
-        self.step = 0
-        """Env transitions observed (all envs together)."""
-        self.updates = 0
-        """Gradient steps taken."""
-        self.rounds = 0
-        """Training rounds done (one every train_freq env steps past learning_starts)."""
 
     # --- acting ------------------------------------------------------------------------
 

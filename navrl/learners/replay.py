@@ -297,6 +297,33 @@ class LatestBuffer:
             self._pending.append(Transitions(**{k: state[k].numpy().copy() for k in Transitions._fields}))
 
 
+def make_replay(
+    config: Any,
+    *,
+    obs_size: int,
+    action_shape: tuple[int, ...],
+    action_dtype: Any,
+    device: torch.device,
+    allow_disabled: bool = True,
+) -> ReplayBuffer | LatestBuffer:
+    """The buffer a learner's ``replay`` settings ask for: uniform, prioritized, or (when
+    ``enabled`` is false and the learner allows it) only the latest transitions."""
+    shape = {
+        "capacity": config.capacity,
+        "obs_size": obs_size,
+        "action_shape": action_shape,
+        "device": device,
+    }
+    if allow_disabled and not config.enabled:
+        return LatestBuffer(device)
+    if config.prioritized.enabled:
+        per = config.prioritized
+        return PrioritizedReplayBuffer(
+            alpha=per.alpha, epsilon=per.epsilon, action_dtype=action_dtype, **shape
+        )
+    return ReplayBuffer(action_dtype=action_dtype, **shape)
+
+
 def _concat(parts: list[Transitions]) -> Transitions:
     if len(parts) == 1:
         return parts[0]

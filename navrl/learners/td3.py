@@ -26,7 +26,14 @@ from navrl.errors import require
 from navrl.learners.mirror import BatchMirror, Mirror
 from navrl.learners.networks import CriticEnsemble, actor_network, flush_denormal
 from navrl.learners.optim import Adam, FlatParameters
-from navrl.learners.replay import Batch, NStepAdder, PrioritizedReplayBuffer, ReplayBuffer, Transitions
+from navrl.learners.replay import (
+    Batch,
+    NStepAdder,
+    PrioritizedReplayBuffer,
+    ReplayBuffer,
+    Transitions,
+    make_replay,
+)
 from navrl.learners.state import check_state, cloned, numpy_generator_state, set_numpy_generator_state
 
 
@@ -115,6 +122,29 @@ class TD3:
         self.torch_rng = torch.Generator(device=self.device).manual_seed(seed)
         """Target policy smoothing noise."""
 
+        self._init_networks(seed)
+        self.adder = NStepAdder(n=config.replay.n_step, gamma=config.gamma)
+        self.buffer: ReplayBuffer = make_replay(
+            config.replay,
+            obs_size=self.obs_size,
+            action_shape=(self.action_size,),
+            action_dtype=np.float32,
+            device=self.device,
+            allow_disabled=False,
+        )
+
+        self.step = 0
+        """Env transitions observed (all envs together)."""
+        self.updates = 0
+        """Critic gradient steps taken."""
+        self.actor_updates = 0
+        """Actor gradient steps taken (one per policy_delay critic steps)."""
+        self.rounds = 0
+        """Training rounds done (one every train_freq env steps after learning_starts)."""
+
+    def _init_networks(self, seed: int) -> None:
+        """The actor and critics (seeded), their targets, the averaged actor, the two Adams."""
+        config = self.config
         with torch.random.fork_rng(devices=[]):  # seeded init without touching the global generator
             torch.manual_seed(seed)
             self.actor = actor_network(self.obs_size, self.action_size, config.actor)
@@ -136,30 +166,6 @@ class TD3:
             self.actor_average = copy.deepcopy(self.actor).requires_grad_(False)
             self._actor_average_params = FlatParameters([self.actor_average])
         self._critic_target_params = FlatParameters([self.critics_target])
-
-        replay = config.replay
-        self.adder = NStepAdder(n=replay.n_step, gamma=config.gamma)
-        shape = {
-            "capacity": replay.capacity,
-            "obs_size": self.obs_size,
-            "action_shape": (self.action_size,),
-            "action_dtype": np.float32,
-            "device": self.device,
-        }
-        if replay.prioritized.enabled:
-            per = replay.prioritized
-            self.buffer: ReplayBuffer = PrioritizedReplayBuffer(alpha=per.alpha, epsilon=per.epsilon, **shape)
-        else:
-            self.buffer = ReplayBuffer(**shape)
-
-        self.step = 0
-        """Env transitions observed (all envs together)."""
-        self.updates = 0
-        """Critic gradient steps taken."""
-        self.actor_updates = 0
-        """Actor gradient steps taken (one per policy_delay critic steps)."""
-        self.rounds = 0
-        """Training rounds done (one every train_freq env steps after learning_starts)."""
 
     # --- acting ------------------------------------------------------------------------
 
