@@ -57,6 +57,20 @@ def _evaluation_dc(row: models.Evaluation) -> Evaluation:
     )
 
 
+def _checked_rates(rows: list[dict[str, Any]], rates: dict[str, Any]) -> dict[str, float]:
+    """The outcome rates as finite floats, each checked against the episodes' outcomes."""
+    n, checked = len(rows), {}
+    for (field, rate), outcome in zip(rates.items(), OUTCOMES, strict=True):
+        rate = _as_finite(rate, field)
+        count = sum(row["outcome"] == outcome for row in rows)
+        if abs(rate - count / n) > 1e-9:
+            raise StoreValueError(
+                f"{field} is {rate}, but {count} of the {n} episodes ended in {outcome} ({count / n})"
+            )
+        checked[field] = rate
+    return checked
+
+
 class EvaluationStore:
     """Store methods for evaluations (a part of :class:`navrl.store.Store`)."""
 
@@ -90,19 +104,10 @@ class EvaluationStore:
             raise StoreValueError(f"deterministic must be true or false, got {deterministic!r}")
         rows = self._episode_rows(episodes)
         n = len(rows)
-        rates = {
-            "success_rate": success_rate,
-            "collision_rate": collision_rate,
-            "timeout_rate": timeout_rate,
-        }
-        for (field, rate), outcome in zip(rates.items(), OUTCOMES, strict=True):
-            rate = _as_finite(rate, field)
-            count = sum(row["outcome"] == outcome for row in rows)
-            if abs(rate - count / n) > 1e-9:
-                raise StoreValueError(
-                    f"{field} is {rate}, but {count} of the {n} episodes ended in {outcome} ({count / n})"
-                )
-            rates[field] = rate
+        rates = _checked_rates(
+            rows,
+            {"success_rate": success_rate, "collision_rate": collision_rate, "timeout_rate": timeout_rate},
+        )
         summary = {
             "mean_return": _as_finite(mean_return, "mean_return"),
             "mean_steps": _as_finite(mean_steps, "mean_steps"),
