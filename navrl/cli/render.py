@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import Annotated
 
 import typer
-from rich.markup import escape
 
 from navrl.cli.app import (
     MAX_PANELS,
@@ -13,11 +12,11 @@ from navrl.cli.app import (
     StoreOpt,
     _open_store,
     app,
-    console,
     guard_outputs,
     print_json,
     user_errors,
 )
+from navrl.cli.views import print_picture_summary
 from navrl.errors import NavrlError
 
 # -- navrl render -------------------------------------------------------------------------
@@ -83,12 +82,4 @@ def render_cmd(
     if as_json:
         print_json(summary)
         return
-    from navrl.pictures import counted
-
-    counts = ", ".join(f"{n} {outcome}" for outcome, n in summary["counts"].items())
-    console.print(
-        f"wrote {escape(summary['output'])}: {counted(summary['episodes'])} in {escape(summary['world'])} "
-        f"({counts}; {'one panel per episode' if summary['layout'] == 'panels' else 'one map'})",
-        highlight=False,
-        soft_wrap=True,
-    )
+    print_picture_summary(summary)

@@ -27,7 +27,7 @@ from navrl.cli.app import (
     print_json,
     user_errors,
 )
-from navrl.cli.views import print_evaluation
+from navrl.cli.views import print_training_result, training_progress
 from navrl.errors import NavrlError
 
 
@@ -74,31 +74,13 @@ def create(
 
 def _train_run(st, run, *, resume: bool, as_json: bool, steps: int | None = None) -> None:
     """Train ``run`` with a progress bar; exit 130 when interrupted."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
     from navrl.runs import start_training, train
     from navrl.train import INTERRUPTED_EXIT_CODE, stop_on_signals
 
     trainer = start_training(st, run, resume=resume, steps=steps)
     run = trainer.run
     _announce(run, as_json)
-    bar = Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(bar_width=24),
-        TextColumn("{task.completed:,}/{task.total:,}"),
-        TextColumn("{task.fields[sps]:,.0f} sps"),
-        TextColumn("eval {task.fields[success]}"),
-        TimeRemainingColumn(),
-        console=err_console,
-        disable=as_json,
-    )
-    task = bar.add_task(run.name, total=run.steps_planned, completed=trainer.loop.step, sps=0.0, success="-")
-
-    def show(p) -> None:
-        success = "-" if p.last_success is None else f"{p.last_success:.0%}"
-        bar.update(task, completed=p.step, sps=p.sps, success=success)
-
-    trainer.on_progress = show
+    bar, trainer.on_progress = training_progress(run, trainer.loop.step, quiet=as_json)
     with bar, stop_on_signals() as stop:
         result = train(trainer, stop)
     if result.status == "interrupted":
@@ -123,20 +105,7 @@ def _train_run(st, run, *, resume: bool, as_json: bool, steps: int | None = None
             }
         )
         return
-    console.print(f"finished {result.step:,} steps in {result.wall_s:.0f} s")
-    if result.stopped_early:
-        tc = trainer.cfg.train
-        console.print(
-            f"stopped early: validation success {sum(trainer.loop.recent_success) / tc.stop_window:.0%} "
-            f"over the last {tc.stop_window} evaluations reached train.stop_at_success "
-            f"({tc.stop_at_success:.0%})",
-            highlight=False,
-        )
-    if result.evaluation is not None:
-        print_evaluation(
-            result.evaluation.to_dict(),
-            title=f"validation at {result.step:,} steps (navrl eval {run.id} reports on test episodes)",
-        )
+    print_training_result(run, result, trainer.cfg.train, trainer.loop.recent_success)
 
 
 @app.command()

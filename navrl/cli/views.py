@@ -317,3 +317,59 @@ def scores_line(c: Comparison) -> str:
 
 
 # -- choosing runs ------------------------------------------------------------------------
+
+
+def print_picture_summary(summary: dict) -> None:
+    """`navrl render`: what the picture holds."""
+    from navrl.pictures import counted
+
+    counts = ", ".join(f"{n} {outcome}" for outcome, n in summary["counts"].items())
+    console.print(
+        f"wrote {escape(summary['output'])}: {counted(summary['episodes'])} in {escape(summary['world'])} "
+        f"({counts}; {'one panel per episode' if summary['layout'] == 'panels' else 'one map'})",
+        highlight=False,
+        soft_wrap=True,
+    )
+
+
+def training_progress(run, completed: int, *, quiet: bool):
+    """The progress bar of `navrl train` / `resume` (on stderr; off with --json) and the
+    callback that moves it."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    bar = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(bar_width=24),
+        TextColumn("{task.completed:,}/{task.total:,}"),
+        TextColumn("{task.fields[sps]:,.0f} sps"),
+        TextColumn("eval {task.fields[success]}"),
+        TimeRemainingColumn(),
+        console=err_console,
+        disable=quiet,
+    )
+    task = bar.add_task(run.name, total=run.steps_planned, completed=completed, sps=0.0, success="-")
+
+    def show(p) -> None:
+        success = "-" if p.last_success is None else f"{p.last_success:.0%}"
+        bar.update(task, completed=p.step, sps=p.sps, success=success)
+
+    return bar, show
+
+
+def print_training_result(run, result, train_cfg, recent_success: list[float]) -> None:
+    """What `navrl train` prints when the run is done: steps and time, the stopping rule if it
+    ended the run, the last validation."""
+    console.print(f"finished {result.step:,} steps in {result.wall_s:.0f} s")
+    if result.stopped_early:
+        tc = train_cfg
+        console.print(
+            f"stopped early: validation success {sum(recent_success) / tc.stop_window:.0%} "
+            f"over the last {tc.stop_window} evaluations reached train.stop_at_success "
+            f"({tc.stop_at_success:.0%})",
+            highlight=False,
+        )
+    if result.evaluation is not None:
+        print_evaluation(
+            result.evaluation.to_dict(),
+            title=f"validation at {result.step:,} steps (navrl eval {run.id} reports on test episodes)",
+        )
