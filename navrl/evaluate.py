@@ -380,6 +380,24 @@ def load_checkpoint_policy(
     )
 
 
+def _recording(path, loaded: CheckpointPolicy, *, episodes: int, seed: int, protect):
+    """The MCAP recording of an evaluation of ``loaded`` (opened: its path is checked now)."""
+    from navrl.recording import McapRecording
+
+    run, checkpoint = loaded.run, loaded.checkpoint
+    metadata = {
+        "run_id": run.id,
+        "run_name": run.name,
+        "algo": run.algo,
+        "checkpoint_step": checkpoint.step,
+        "checkpoint_kind": checkpoint.kind,
+        "eval_seed": eval_seed(seed),
+        "episodes": episodes,
+        "deterministic": not loaded.stochastic,
+    }
+    return McapRecording(path, loaded.config.sim, metadata=metadata, extras=loaded.extras, protect=protect)
+
+
 def evaluate_checkpoint(
     store,
     run_ref: int | str,
@@ -402,7 +420,7 @@ def evaluate_checkpoint(
     """
     from contextlib import nullcontext
 
-    from navrl.recording import McapRecording, TraceCollector
+    from navrl.recording import TraceCollector
     from navrl.store.urls import store_files
 
     loaded = load_checkpoint_policy(store, run_ref, which=which, world=world, stochastic=stochastic)
@@ -410,22 +428,7 @@ def evaluate_checkpoint(
     store.check_writable(run.id)  # before the episodes, not after them
     recording = None
     if record is not None:
-        recording = McapRecording(
-            record,
-            cfg.sim,
-            metadata={
-                "run_id": run.id,
-                "run_name": run.name,
-                "algo": run.algo,
-                "checkpoint_step": checkpoint.step,
-                "checkpoint_kind": checkpoint.kind,
-                "eval_seed": eval_seed(seed),
-                "episodes": episodes,
-                "deterministic": not stochastic,
-            },
-            extras=loaded.extras,
-            protect=store_files(store.url),
-        )
+        recording = _recording(record, loaded, episodes=episodes, seed=seed, protect=store_files(store.url))
     with recording if recording is not None else nullcontext():
         result = evaluate_policy(
             loaded.policy(explain=recording is not None),
