@@ -43,6 +43,22 @@ def _checkpoint_id(ref: CheckpointRef) -> int:
     return ref.id if isinstance(ref, Checkpoint) else _as_int(ref, "checkpoint id")
 
 
+def _check_step_free(session: Session, run_id: int, kind: str, step: int) -> None:
+    """Refuse a second checkpoint of one kind at one step of a run (StoreConflictError)."""
+    taken = session.scalar(
+        select(models.Checkpoint.id).where(
+            models.Checkpoint.run_id == run_id,
+            models.Checkpoint.kind == kind,
+            models.Checkpoint.step == step,
+        )
+    )
+    if taken is not None:
+        raise StoreConflictError(
+            f"run {run_id} already has a {kind} checkpoint at step {step} (checkpoint {taken}); "
+            "save at another step, or rewind the run first"
+        )
+
+
 class CheckpointStore:
     """Store methods for checkpoints (a part of :class:`navrl.store.Store`)."""
 
@@ -113,18 +129,7 @@ class CheckpointStore:
 
         def work(session: Session) -> Checkpoint:
             run_id = self._run_row(session, ref).id
-            taken = session.scalar(
-                select(models.Checkpoint.id).where(
-                    models.Checkpoint.run_id == run_id,
-                    models.Checkpoint.kind == kind,
-                    models.Checkpoint.step == step,
-                )
-            )
-            if taken is not None:
-                raise StoreConflictError(
-                    f"run {run_id} already has a {kind} checkpoint at step {step} (checkpoint {taken}); "
-                    "save at another step, or rewind the run first"
-                )
+            _check_step_free(session, run_id, kind, step)
             row = models.Checkpoint(
                 run_id=run_id, step=step, kind=kind, created_at=_now(), eval_metrics=metrics
             )
