@@ -113,6 +113,34 @@ def _unknown_key(key: str, known: Iterable[str], where: str) -> ConfigError:
     return ConfigError(f"unknown setting '{where}{key}'{hint}")
 
 
+def _coerce_union(value: Any, tp: Any, path: str) -> Any:
+    args = typing.get_args(tp)
+    if type(None) in args and (
+        value is None or (str not in args and isinstance(value, str) and value.lower() in ("none", "null"))
+    ):
+        return None  # TOML has no null: --set max_grad_norm=none means None
+    errors = []
+    for arg in args:
+        if arg is type(None):
+            continue
+        try:
+            return _coerce(value, arg, path)
+        except ConfigError as exc:
+            errors.append(str(exc))
+    raise ConfigError(errors[0] if len(errors) == 1 else f"{path}: expected {_type_name(tp)}, got {value!r}")
+
+
+def _coerce_tuple(value: Any, tp: Any, path: str) -> tuple:
+    args = typing.get_args(tp)
+    if not isinstance(value, list | tuple):
+        raise ConfigError(f"{path}: expected a list, got {value!r}")
+    if len(args) == 2 and args[1] is Ellipsis:
+        return tuple(_coerce(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
+    if len(value) != len(args):
+        raise ConfigError(f"{path}: expected a list of {len(args)} values, got {value!r}")
+    return tuple(_coerce(v, a, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
+
+
 def _coerce(value: Any, tp: Any, path: str) -> Any:
     """Check ``value`` against the annotation ``tp``; convert lists to tuples, ints to floats."""
     origin = typing.get_origin(tp)
@@ -123,32 +151,9 @@ def _coerce(value: Any, tp: Any, path: str) -> Any:
             raise ConfigError(f"{path}: expected a table of settings, got {value!r}")
         return from_dict(tp, value, prefix=f"{path}.")
     if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(tp)
-        if type(None) in args and (
-            value is None
-            or (str not in args and isinstance(value, str) and value.lower() in ("none", "null"))
-        ):
-            return None  # TOML has no null: --set max_grad_norm=none means None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _coerce(value, arg, path)
-            except ConfigError as exc:
-                errors.append(str(exc))
-        raise ConfigError(
-            errors[0] if len(errors) == 1 else f"{path}: expected {_type_name(tp)}, got {value!r}"
-        )
+        return _coerce_union(value, tp, path)
     if origin is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(value, list | tuple):
-            raise ConfigError(f"{path}: expected a list, got {value!r}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise ConfigError(f"{path}: expected a list of {len(args)} values, got {value!r}")
-        return tuple(_coerce(v, a, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
+        return _coerce_tuple(value, tp, path)
     if origin is typing.Literal:
         choices = typing.get_args(tp)
         if value not in choices:
