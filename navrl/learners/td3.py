@@ -72,6 +72,23 @@ def summarize(diagnostics: list[torch.Tensor]) -> list[float]:
     return out
 
 
+def _check_spaces(observation_space: gym.Space, action_space: gym.Space) -> None:
+    """TD3 acts in a bounded 1-D Box action space on Box observations (ConfigError otherwise)."""
+    require(
+        isinstance(action_space, gym.spaces.Box),
+        "action_space",
+        f"TD3 needs a continuous (Box) action space, got {action_space}; use DQN for discrete actions",
+    )
+    require(
+        isinstance(observation_space, gym.spaces.Box),
+        "observation_space",
+        f"TD3 needs a Box observation space, got {observation_space}",
+    )
+    assert isinstance(action_space, gym.spaces.Box)
+    require(len(action_space.shape) == 1, "action_space", f"must be 1-D, got shape {action_space.shape}")
+    require(action_space.is_bounded(), "action_space", f"TD3 needs finite action bounds, got {action_space}")
+
+
 class TD3:
     """A TD3/DDPG learner for any gymnasium env with Box observation and bounded Box action spaces."""
 
@@ -85,21 +102,8 @@ class TD3:
         device: str | torch.device = "cpu",
         mirror: Mirror | None = None,
     ) -> None:
-        require(
-            isinstance(action_space, gym.spaces.Box),
-            "action_space",
-            f"TD3 needs a continuous (Box) action space, got {action_space}; use DQN for discrete actions",
-        )
-        require(
-            isinstance(observation_space, gym.spaces.Box),
-            "observation_space",
-            f"TD3 needs a Box observation space, got {observation_space}",
-        )
+        _check_spaces(observation_space, action_space)
         assert isinstance(action_space, gym.spaces.Box) and isinstance(observation_space, gym.spaces.Box)
-        require(len(action_space.shape) == 1, "action_space", f"must be 1-D, got shape {action_space.shape}")
-        require(
-            action_space.is_bounded(), "action_space", f"TD3 needs finite action bounds, got {action_space}"
-        )
         self.config = config
         self.device = torch.device(device)
         self.obs_size = math.prod(observation_space.shape)
