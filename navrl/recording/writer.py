@@ -43,7 +43,7 @@ from navrl.recording.schemas import (
 from navrl.recording.trace import EpisodeTrace
 from navrl.sim.bullet import SCAN_HEIGHT_M
 from navrl.sim.robot import beam_angles
-from navrl.sim.worlds import Box, get_world
+from navrl.sim.worlds import Box, World, get_world
 
 # ---------------------------------------------------------------------------------------
 # Writing
@@ -114,6 +114,47 @@ def _delete_all(t_ns: int) -> dict[str, Any]:
     return {"timestamp": _time(t_ns), "type": 1, "id": ""}
 
 
+def _sim_metadata(sim_config: SimConfig, world: World) -> dict[str, Any]:
+    """What a recording's metadata says of the world, the robot, the task and the lidar."""
+    return {
+        "world": world.name,
+        "world_size_m": list(world.size_m),
+        "random_obstacles": world.n_random,
+        "action": sim_config.action,
+        "discrete_actions": [list(a) for a in sim_config.discrete_actions],
+        "control_period_s": sim_config.robot.control_period_s,
+        "episode_gap_s": EPISODE_GAP_S,
+        "robot_radius_m": sim_config.robot.radius_m,
+        "goal_radius_m": sim_config.task.goal_radius_m,
+        "max_steps": sim_config.task.max_steps,
+        "lidar_beams": sim_config.lidar.n_beams,
+        "lidar_fov_rad": sim_config.lidar.fov_rad,
+        "lidar_max_range_m": sim_config.lidar.max_range_m,
+        "lidar_noise_std_m": sim_config.lidar.noise_std_m,
+    }
+
+
+def _start_entity(x: float, y: float, yaw: float, r: float, t: int, meta: dict[str, str]) -> dict[str, Any]:
+    """The start pose: a disc of the robot's size and a tick along its heading."""
+    tick = {
+        "pose": _pose(x + 0.6 * r * math.cos(yaw), y + 0.6 * r * math.sin(yaw), 0.01, yaw),
+        "size": _xyz(0.8 * r, 0.1 * r, 0.02),
+        "color": _rgba(_START_RGBA),
+    }
+    return _entity("start", t, metadata=meta, cylinders=[_cylinder(x, y, r, 0.01, _START_RGBA)], cubes=[tick])
+
+
+def _robot_entity(r: float, t: int) -> dict[str, Any]:
+    """The robot's body, locked to its own frame, with a white stripe forward."""
+    stripe = {
+        "pose": _pose(0.6 * r, 0.0, ROBOT_HEIGHT_M + 0.01),
+        "size": _xyz(0.8 * r, 0.2 * r, 0.02),
+        "color": _rgba(_TEXT_RGBA),
+    }
+    body = _cylinder(0.0, 0.0, r, ROBOT_HEIGHT_M, _ROBOT_RGBA)
+    return _entity("robot", t, frame_id=ROBOT_FRAME, cylinders=[body], cubes=[stripe])
+
+
 class McapRecording:
     """An MCAP recording being written, episode by episode, in episode order.
 
@@ -173,24 +214,7 @@ class McapRecording:
             ):
                 self._channels[topic] = self._channel(topic, schema)
                 self._sequence[topic] = 0
-            info = {
-                "navrl_version": __version__,
-                **(metadata or {}),
-                "world": self.world.name,
-                "world_size_m": list(self.world.size_m),
-                "random_obstacles": self.world.n_random,
-                "action": sim_config.action,
-                "discrete_actions": [list(a) for a in sim_config.discrete_actions],
-                "control_period_s": sim_config.robot.control_period_s,
-                "episode_gap_s": EPISODE_GAP_S,
-                "robot_radius_m": sim_config.robot.radius_m,
-                "goal_radius_m": sim_config.task.goal_radius_m,
-                "max_steps": sim_config.task.max_steps,
-                "lidar_beams": sim_config.lidar.n_beams,
-                "lidar_fov_rad": sim_config.lidar.fov_rad,
-                "lidar_max_range_m": sim_config.lidar.max_range_m,
-                "lidar_noise_std_m": sim_config.lidar.noise_std_m,
-            }
+            info = {"navrl_version": __version__, **(metadata or {}), **_sim_metadata(sim_config, self.world)}
             self._writer.add_metadata(METADATA_NAME, {k: _text(v) for k, v in info.items()})
         except BaseException:
             self.discard()
@@ -321,35 +345,9 @@ class McapRecording:
                     {"pose": _pose(gx, gy, 0.3), "size": _xyz(0.12, 0.12, 0.12), "color": _rgba(_GOAL_RGBA)}
                 ],
             ),
-            _entity(
-                "start",
-                t,
-                metadata=meta,
-                cylinders=[_cylinder(sx, sy, r, 0.01, _START_RGBA)],
-                cubes=[
-                    {
-                        "pose": _pose(
-                            sx + 0.6 * r * math.cos(syaw), sy + 0.6 * r * math.sin(syaw), 0.01, syaw
-                        ),
-                        "size": _xyz(0.8 * r, 0.1 * r, 0.02),
-                        "color": _rgba(_START_RGBA),
-                    }
-                ],
-            ),
+            _start_entity(sx, sy, syaw, r, t, meta),
             _entity("label", t, metadata=meta, texts=[label]),
-            _entity(
-                "robot",
-                t,
-                frame_id=ROBOT_FRAME,
-                cylinders=[_cylinder(0.0, 0.0, r, ROBOT_HEIGHT_M, _ROBOT_RGBA)],
-                cubes=[
-                    {
-                        "pose": _pose(0.6 * r, 0.0, ROBOT_HEIGHT_M + 0.01),
-                        "size": _xyz(0.8 * r, 0.2 * r, 0.02),
-                        "color": _rgba(_TEXT_RGBA),
-                    }
-                ],
-            ),
+            _robot_entity(r, t),
         ]
         return {"deletions": [_delete_all(t)], "entities": entities}
 
