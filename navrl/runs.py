@@ -109,8 +109,6 @@ def start_training(store: Store, run: Run, *, resume: bool, steps: int | None = 
     the checkpoint cannot be loaded the claim is given back and nothing else was changed —
     the plan, the metrics and the checkpoints stay as they were.
     """
-    from navrl.train import Trainer
-
     planned = run.steps_planned if steps is None else steps
     owned = owned_elsewhere(run, "resume" if resume else "train")
     if owned is not None:  # checked again, atomically, when the run is claimed below
@@ -131,6 +129,8 @@ def start_training(store: Store, run: Run, *, resume: bool, steps: int | None = 
             f"run {run.id} ({run.name}) finished at {run.steps_done:,} steps; to train it further: "
             f"`navrl resume {run.id} --steps N` with N more than {run.steps_done:,}"
         )
+    from navrl.train import Trainer  # torch: only once the run may train
+
     previous = run.status
     run = store.update_status(run.id, "running")  # the lease; refused while another process owns it
     try:

@@ -75,9 +75,10 @@ def create(
 def _train_run(st, run, *, resume: bool, as_json: bool, steps: int | None = None) -> None:
     """Train ``run`` with a progress bar; exit 130 when interrupted."""
     from navrl.runs import start_training, train
+
+    trainer = start_training(st, run, resume=resume, steps=steps)  # refusals come before torch loads
     from navrl.train import INTERRUPTED_EXIT_CODE, stop_on_signals
 
-    trainer = start_training(st, run, resume=resume, steps=steps)
     run = trainer.run
     _announce(run, as_json)
     bar, trainer.on_progress = training_progress(run, trainer.loop.step, quiet=as_json)
