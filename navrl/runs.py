@@ -115,8 +115,6 @@ def start_training(store: Store, run: Run, *, resume: bool, steps: int | None = 
         raise RunOwnedError(owned)
     if steps is not None and steps <= run.steps_done:
         raise NavrlError(f"run {run.id} ({run.name}) has done {run.steps_done:,} steps; --steps must be more")
-    if run.damaged:
-        raise NavrlError(f"run {run.id} ({run.name}) cannot train: {run.damaged}")
     if not resume and run.status != "created":
         more = " --steps N` to train it further" if run.status == "finished" else "`"
         raise NavrlError(
@@ -129,7 +127,10 @@ def start_training(store: Store, run: Run, *, resume: bool, steps: int | None = 
             f"run {run.id} ({run.name}) finished at {run.steps_done:,} steps; to train it further: "
             f"`navrl resume {run.id} --steps N` with N more than {run.steps_done:,}"
         )
-    from navrl.train import Trainer  # torch: only once the run may train
+    from navrl.checkpoints import run_config  # torch: only once the run may train
+    from navrl.train import Trainer
+
+    run_config(run)  # a damaged or unreadable stored config fails here, before the run is claimed
 
     previous = run.status
     run = store.update_status(run.id, "running")  # the lease; refused while another process owns it

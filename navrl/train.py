@@ -49,8 +49,6 @@ def greedy_policy(learner: Learner) -> Callable[[np.ndarray], np.ndarray]:
     return lambda obs: learner.act(obs, explore=False)
 
 
-config_of = run_config
-
 # -- the loop's own state -----------------------------------------------------------------
 
 
@@ -235,7 +233,7 @@ class Trainer:
     def __init__(self, store: Store, run: Run, *, on_progress: Callable[[Progress], None] | None = None):
         self.store = store
         self.run = run
-        self.cfg = config_of(run)
+        self.cfg = run_config(run)
         self.on_progress = on_progress
         torch.set_num_threads(self.cfg.train.torch_threads)
         self.env = VecNavEnv(self.cfg.train.envs, self.cfg.sim)

@@ -49,14 +49,14 @@ def _lease_alive(
     return True
 
 
-def _is_me(row: models.Run) -> bool:
+def _is_me(row: Run | models.Run) -> bool:
     return row.host == socket.gethostname() and row.pid == os.getpid()
 
 
 def owned_elsewhere(run: Run | models.Run, doing: str) -> str | None:
     """Why ``doing`` must be refused to ``run`` — another live process trains it (the message
     names that owner) — or None."""
-    if run.status != "running" or (run.host == socket.gethostname() and run.pid == os.getpid()):
+    if run.status != "running" or _is_me(run):
         return None
     now = _now()
     if not _lease_alive(run.host, run.pid, run.heartbeat_at, now, LEASE_TIMEOUT_S):
