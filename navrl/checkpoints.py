@@ -20,6 +20,7 @@ from navrl.config import RunConfig, from_dict
 from navrl.errors import ConfigError, NavrlError
 from navrl.learners.mirror import Mirror
 from navrl.learners.registry import Learner, algorithm, algorithm_of
+from navrl.learners.replay import replay_bytes
 
 
 def run_config(run: Any) -> RunConfig:
@@ -52,10 +53,13 @@ def check_memory(cfg: RunConfig, observation_size: int, n_actions: int = 2) -> N
     needed = parameters * 4 * 6
     what = f"networks of {parameters:,} parameters"
     if learner.replay.enabled:
-        row_bytes = (2 * observation_size + 4) * 4 + (8 if algo.action == "discrete" else 4 * n_actions)
-        if learner.replay.prioritized.enabled:
-            row_bytes += 4 * 8  # the sum and min trees: float64 leaves and their parents
-        needed += learner.replay.capacity * row_bytes
+        discrete = algo.action == "discrete"
+        needed += replay_bytes(
+            learner.replay,
+            obs_size=observation_size,
+            action_shape=() if discrete else (n_actions,),
+            action_dtype=np.int64 if discrete else np.float32,
+        )
         what = f"{cfg.algo}.replay.capacity {learner.replay.capacity:,} and {what}"
     try:
         total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")

@@ -10,6 +10,7 @@ bootstraps from ``next_obs``, a terminal state does not.
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -322,6 +323,16 @@ def make_replay(
             alpha=per.alpha, epsilon=per.epsilon, action_dtype=action_dtype, **shape
         )
     return ReplayBuffer(action_dtype=action_dtype, **shape)
+
+
+def replay_bytes(config: Any, *, obs_size: int, action_shape: tuple[int, ...], action_dtype: Any) -> int:
+    """Bytes :func:`make_replay`'s buffer holds when full: one float32 row of obs, next obs,
+    reward, discount and flags per transition (see ReplayBuffer), the actions, and with
+    prioritized replay the sum and min trees (float64 leaves and their parents)."""
+    row = (2 * obs_size + 4) * 4 + np.dtype(action_dtype).itemsize * math.prod(action_shape)
+    if config.prioritized.enabled:
+        row += 4 * 8
+    return config.capacity * row
 
 
 def _concat(parts: list[Transitions]) -> Transitions:
