@@ -3,7 +3,10 @@ several commands share. Each command group lives in its own module of this packa
 
 from __future__ import annotations
 
+import atexit
 import json
+import signal
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
@@ -106,30 +109,28 @@ def main(
     _interrupt_on_termination()
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    if not _COMMAND["done"]:
+        raise KeyboardInterrupt
+
+
+def _ignore_signals() -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_IGN)
+
+
+atexit.register(_ignore_signals)  # the shutdown after a command: see _interrupt_on_termination
+
+
 def _interrupt_on_termination() -> None:
     """SIGTERM and SIGHUP (a closed terminal, `kill`, a job scheduler) stop a command the way
     Ctrl-C does: temporary files are removed and it exits 130 with one line. Training installs
     its own handlers on top (it checkpoints first). Once the command has done its work, a
     signal no longer changes its exit code: while the interpreter shuts down (Python puts the
     default handlers back, and torch can take a while to unload) the signals are ignored."""
-    import atexit
-    import signal
-    import threading
-
-    def interrupt(signum: int, frame: object) -> None:
-        if not _COMMAND["done"]:
-            raise KeyboardInterrupt
-
-    def ignore_signals() -> None:
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-            signal.signal(sig, signal.SIG_IGN)
-
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGTERM, signal.SIGHUP):
-            signal.signal(sig, interrupt)
-        if not _COMMAND.get("atexit"):
-            atexit.register(ignore_signals)
-            _COMMAND["atexit"] = True
+            signal.signal(sig, _interrupt)
 
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")]
