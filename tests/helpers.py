@@ -1,14 +1,20 @@
-"""What many test files share: the CLI runner, small training configs, a scripted policy.
+"""What many test files share: the CLI runner, small training configs, a scripted policy, and
+finished runs stored without training.
 
 Fixtures built on these are in ``conftest.py``; import the plain helpers from here.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from pathlib import Path
+
 import numpy as np
 from typer.testing import CliRunner
 
 from navrl.cli import app
+from navrl.runs import create_run, open_store, start_training
+from navrl.store import Run, Store
 
 runner = CliRunner()
 
@@ -77,3 +83,59 @@ def heading_policy(layout):
         return action
 
     return policy
+
+
+def stored_run(
+    db: str,
+    *,
+    algo: str = "dqn",
+    steps: int | None = None,
+    config: str | Path | None = None,
+    name: str | None = None,
+    world: str | None = None,
+    overrides: Iterable[str] = (),
+) -> Run:
+    """A finished run in store ``db``, created as `navrl train` creates it (the options mean
+    what they mean there) but not trained: what a test needs that only evaluates, exports,
+    renders or inspects a run, in a fraction of the time. See :func:`finish_untrained`."""
+    with open_store(db, create=True) as store:
+        run = create_run(
+            store, algo=algo, world=world, steps=steps, name=name, config_file=config, overrides=overrides
+        )
+        return finish_untrained(store, run)
+
+
+def finish_untrained(store: Store, run: Run) -> Run:
+    """Store for a `created` run what a finished run of its plan keeps, without a training step.
+
+    The run service starts the run (status `running`, its lease) and builds its Trainer, whose
+    learner the registry builds from the run's config (untrained weights). At the planned step
+    the trainer's evaluator evaluates its greedy policy, as the trainer's last evaluation does
+    (the evaluation row and its ``eval/*`` metrics), and the trainer's checkpoint code is used
+    to store a ``best`` checkpoint (weights and the evaluation's score) and a ``final`` one (the
+    full training state and weights); then the run is `finished` at its planned steps. A real
+    run also keeps periodic checkpoints and ``train/*``, ``learner/*`` and ``time/*`` metrics.
+
+    The training state is the trainer's before its first step: tests that resume a run must
+    train it for real.
+    """
+    from navrl.checkpoints import encode, policy_weights  # torch: loaded once a test builds a run
+    from navrl.evaluate import validation_seed
+    from navrl.train import greedy_policy
+
+    step = run.steps_planned
+    trainer = start_training(store, run, resume=False)
+    try:
+        cfg = trainer.cfg.train
+        policy = greedy_policy(trainer.learner)
+        result = trainer.evaluator.run(policy, episodes=cfg.eval_episodes, seed=validation_seed(cfg.seed))
+        summary = result.summary()
+        store.add_evaluation(run.id, step=step, episodes=result.episodes, **summary)
+        store.log_step(run.id, step, {f"eval/{k}": v for k, v in summary.items() if isinstance(v, float)})
+        weights = policy_weights(trainer.learner)
+        score = {"success_rate": result.rates["success"], "mean_return": result.mean_return}
+        store.save_checkpoint(run.id, step=step, kind="best", state=None, weights=weights, eval_metrics=score)
+        store.save_checkpoint(run.id, step=step, kind="final", state=encode(trainer.state()), weights=weights)
+        return store.update_status(run.id, "finished", steps_done=step)
+    finally:
+        trainer.close()

@@ -21,7 +21,7 @@ from navrl.config import RunConfig, from_dict
 from navrl.export import Parity, policy_from_state_dict
 from navrl.sim.env import NavSim
 from navrl.store import Store
-from tests.helpers import TINY, cli
+from tests.helpers import TINY, cli, stored_run
 
 # torch 2.13 deprecates torch.jit (it still works); the TorchScript format uses it.
 pytestmark = pytest.mark.filterwarnings("ignore:`torch\\.jit:DeprecationWarning")
@@ -34,16 +34,14 @@ V_MAX_MPS, OMEGA_MAX_RADPS = 0.5, 2.0  # the defaults of sim.robot
 
 @pytest.fixture(scope="module")
 def db(tmp_path_factory: pytest.TempPathFactory) -> str:
-    """A store with a tiny trained run of each algorithm and a run that was never trained."""
+    """A store with a finished tiny run of each algorithm (stored without training: export
+    needs checkpoints, not a trained policy) and a run that was never trained."""
     folder = tmp_path_factory.mktemp("export-store")
     config = folder / "tiny.toml"
     config.write_text(TINY)
     url = str(folder / "runs.db")
     for algo, name in RUNS.items():
-        code, out = cli(
-            "train", "--algo", algo, "--steps", "400", "--config", str(config), "--name", name, "--store", url
-        )
-        assert code == 0, out
+        stored_run(url, algo=algo, steps=400, config=config, name=name)
     assert cli("create", "--name", "untrained", "--store", url)[0] == 0
     return url
 
