@@ -23,7 +23,7 @@ from navrl.cli import app
 from navrl.config import build_run_config
 from navrl.errors import ConfigError
 from navrl.store import Store
-from tests.helpers import cli
+from tests.helpers import cli, stored_run
 
 TINY = """
 [train]
@@ -56,12 +56,11 @@ def digest(path: Path) -> str:
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A store with one tiny trained DQN run ('t') and its config file."""
+    """A store with one tiny finished DQN run ('t'), stored without training."""
     folder = tmp_path_factory.mktemp("hostile")
     (folder / "tiny.toml").write_text(TINY)
     db = folder / "runs.db"
-    code, out = cli("train", "--config", str(folder / "tiny.toml"), "--name", "t", "--store", str(db))
-    assert code == 0, out
+    stored_run(str(db), config=folder / "tiny.toml", name="t")
     return db
 
 
@@ -221,7 +220,7 @@ def test_a_diverging_learner_stops_the_run_with_a_message(tmp_path, monkeypatch)
 def test_a_failed_resume_changes_nothing(tmp_path):
     (tmp_path / "tiny.toml").write_text(TINY)
     db = tmp_path / "s.db"
-    assert cli("train", "--config", str(tmp_path / "tiny.toml"), "--name", "c", "--store", str(db))[0] == 0
+    stored_run(str(db), config=tmp_path / "tiny.toml", name="c")
     with sqlite3.connect(db) as connection:  # corrupt the latest resumable state
         connection.execute(
             "UPDATE checkpoint_blobs SET data = zeroblob(length(data)) WHERE part = 'state' "

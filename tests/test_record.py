@@ -16,7 +16,7 @@ from navrl.evaluate import eval_seed, evaluate_policy
 from navrl.pictures import OUTCOME_COLORS
 from navrl.recording import EPISODE_GAP_S, EpisodeTrace, TraceCollector
 from navrl.store import Store
-from tests.helpers import FAST, cli
+from tests.helpers import FAST, cli, stored_run
 
 FOXGLOVE = {
     "/scene": "foxglove.SceneUpdate",
@@ -30,27 +30,13 @@ FOXGLOVE = {
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> dict[str, str]:
-    """A tiny dqn run in boxes (layout re-drawn every episode) and a td3 run in pillars (fixed)."""
+    """A finished dqn run in boxes (layout re-drawn every episode) and a td3 run in pillars
+    (fixed), stored without training: recording and rendering need checkpoints, not skill."""
     root = tmp_path_factory.mktemp("runs")
     (root / "fast.toml").write_text(FAST)
     db = str(root / "runs.db")
     for algo, world in (("dqn", "boxes"), ("td3", "pillars")):
-        code, out = cli(
-            "train",
-            "--algo",
-            algo,
-            "--world",
-            world,
-            "--steps",
-            "1000",
-            "--name",
-            algo,
-            "--config",
-            str(root / "fast.toml"),
-            "--store",
-            db,
-        )
-        assert code == 0, out
+        stored_run(db, algo=algo, world=world, steps=1000, name=algo, config=root / "fast.toml")
     return {"db": db}
 
 
