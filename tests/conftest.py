@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import FAST, TINY
+from navrl.store import Run
+from tests.helpers import FAST, TINY, stored_run
 
 
 @pytest.fixture
@@ -23,3 +24,11 @@ def tiny(tmp_path: Path) -> Path:
     path = tmp_path / "tiny.toml"
     path.write_text(TINY)
     return path
+
+
+@pytest.fixture(params=["dqn", "td3"])
+def finished_run(request: pytest.FixtureRequest, tmp_path: Path, fast: Path) -> tuple[str, Run]:
+    """(store, run): a finished run 'keep' of 1,000 steps with FAST's settings, of each
+    algorithm in turn, stored without training (:func:`tests.helpers.stored_run`)."""
+    db = str(tmp_path / "runs.db")
+    return db, stored_run(db, algo=request.param, steps=1000, config=fast, name="keep")

@@ -15,7 +15,7 @@ import torch
 
 from navrl.checkpoints import decode
 from navrl.cli import app
-from navrl.store import Store
+from navrl.store import Run, Store
 from tests.helpers import cli, runner
 
 REPO = Path(__file__).resolve().parents[1]
@@ -167,9 +167,8 @@ def test_stop_at_success_ends_a_validated_run_and_resumes_exactly(tmp_path: Path
     assert code == 0 and json.loads(out)["step"] == 2000 and json.loads(out)["stopped_early"]
 
 
-def test_eval_stores_an_evaluation_and_allows_transfer(tmp_path: Path, fast: Path) -> None:
-    db = store_at(tmp_path)
-    assert cli("train", "--steps", "1000", "--config", str(fast), "--store", db)[0] == 0
+def test_eval_stores_an_evaluation_and_allows_transfer(finished_run: tuple[str, Run]) -> None:
+    db, _ = finished_run
     code, out = cli(
         "eval",
         "1",
@@ -194,9 +193,8 @@ def test_eval_stores_an_evaluation_and_allows_transfer(tmp_path: Path, fast: Pat
         assert {e.world for e in evs} == {"boxes", "warehouse"} and not evs[-1].deterministic
 
 
-def test_runs_list_show_delete(tmp_path: Path, fast: Path) -> None:
-    db = store_at(tmp_path)
-    assert cli("train", "--steps", "1000", "--config", str(fast), "--store", db, "--name", "keep")[0] == 0
+def test_runs_list_show_delete(finished_run: tuple[str, Run]) -> None:
+    db, _ = finished_run
     assert cli("create", "--algo", "td3", "--store", db, "--name", "gone")[0] == 0
     code, out = cli("runs", "list", "--store", db, "--json")
     rows = json.loads(out)
@@ -252,9 +250,10 @@ def test_bad_input_is_one_line_and_changes_nothing(tmp_path: Path, args: list[st
     assert json.loads(cli("runs", "list", "--store", db, "--json")[1]) == before
 
 
-def test_finished_runs_and_runs_without_checkpoints_are_refused_clearly(tmp_path: Path, fast: Path) -> None:
-    db = store_at(tmp_path)
-    assert cli("train", "--steps", "1000", "--config", str(fast), "--store", db)[0] == 0
+def test_finished_runs_and_runs_without_checkpoints_are_refused_clearly(
+    finished_run: tuple[str, Run],
+) -> None:
+    db, _ = finished_run
     code, out = cli("resume", "1", "--store", db)
     assert code == 1 and "`navrl resume 1 --steps N`" in out
     code, out = cli("resume", "1", "--steps", "500", "--store", db)
