@@ -384,10 +384,11 @@ class ProgressReward:
     """Added on collision."""
     step: float = -0.01
     """Added every step (a time cost)."""
-    obstacle_margin_m: float = 0.3
+    obstacle_margin_m: float = 0.4
     """Gap between footprint and nearest obstacle below which the penalty applies (m)."""
-    obstacle_penalty: float = 0.2
-    """Penalty per step at contact, falling linearly to 0 at obstacle_margin_m."""
+    obstacle_penalty: float = 1.0
+    """Penalty per step at contact, falling linearly to 0 at obstacle_margin_m (1.0 within 0.4 m
+    cut DQN's collisions from 3-9% to 0-1% on the tuning seeds; 0.2 within 0.3 m was too weak)."""
     turn_change_penalty: float = 0.1
     """Penalty per step for changing the turn rate, times |ω - ω_prev| / ω_max: turning back and
     forth costs (without it a greedy DQN policy can spin left-right forever). The reward then
@@ -846,6 +847,7 @@ def _nav_dqn() -> DQNConfig:
         learning_starts=2_000,
         train_freq=4,
         dueling=True,
+        network=NetworkConfig(hidden_sizes=(192, 192)),
         target_update="soft",
         tau=0.005,
         policy_average_tau=0.001,
