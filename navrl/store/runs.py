@@ -1,33 +1,32 @@
-"""The store's runs: create, read, list, change status (the lease), rename, rewind, delete."""
+"""The runs repository: create, find, list, change status (the lease), rename, rewind, delete.
+
+Each function works in the session of the caller's transaction (the :class:`Store` facade
+opens one per public call) and returns frozen :class:`Run` records; :func:`new_run_columns`
+and :func:`run_changes` check a caller's values before that transaction begins.
+"""
 
 from __future__ import annotations
 
 import difflib
 import os
+import random
 import secrets
 import socket
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-import sqlalchemy as sa
 from sqlalchemy import delete, select
-from sqlalchemy.exc import DBAPIError, SQLAlchemyError
 from sqlalchemy.orm import Session
 
 from navrl import __version__
 from navrl.store import models
-from navrl.store.engine import _WRITE, _is_transient
 from navrl.store.errors import (
     RunNotFoundError,
     RunOwnedError,
     StoreConflictError,
-    StoreError,
     StoreValueError,
 )
 from navrl.store.lease import _check_owner, _is_me, _now
-from navrl.store.models import (
-    RUN_STATUSES,
-)
 from navrl.store.records import (
     Run,
     RunRef,
@@ -37,7 +36,6 @@ from navrl.store.urls import display_url
 from navrl.store.values import (
     _as_int,
     _as_text,
-    _check_choice,
     _check_name,
     _decode_json,
     _encode_json,
@@ -97,314 +95,252 @@ def _run_dc(row: models.Run) -> Run:
     )
 
 
-class RunStore:
-    """Store methods for runs (a part of :class:`navrl.store.Store`)."""
+def run_row(session: Session, ref: RunRef, *, url: str, lock: bool = False) -> models.Run:
+    """The row of ``ref`` in store ``url`` (RunNotFoundError names it); ``lock`` holds it
+    (SELECT ... FOR UPDATE on PostgreSQL; a SQLite write transaction holds the whole database
+    already) until the transaction ends."""
+    row: models.Run | None
+    if isinstance(ref, Run):
+        row = session.get(models.Run, ref.id, with_for_update=lock)
+    elif isinstance(ref, int | str) and not isinstance(ref, bool) and str(ref).strip().isdigit():
+        run_id = int(ref)
+        # beyond any id column: no run
+        row = session.get(models.Run, run_id, with_for_update=lock) if run_id <= _MAX_ID else None
+    elif isinstance(ref, str):
+        query = select(models.Run).where(models.Run.name == ref.strip())
+        row = session.scalar(query.with_for_update() if lock else query)
+    else:
+        raise StoreValueError(f"a run is named by its id or name, got {ref!r}")
+    if row is None:
+        raise RunNotFoundError(no_run_message(session, ref, url=url))
+    return row
 
-    def _run_row(self, session: Session, ref: RunRef, *, lock: bool = False) -> models.Run:
-        """The row of ``ref``; ``lock`` holds it (SELECT ... FOR UPDATE on PostgreSQL; a SQLite
-        write transaction holds the whole database already) until the transaction ends."""
-        row: models.Run | None
-        if isinstance(ref, Run):
-            row = session.get(models.Run, ref.id, with_for_update=lock)
-        elif isinstance(ref, int | str) and not isinstance(ref, bool) and str(ref).strip().isdigit():
-            run_id = int(ref)
-            # beyond any id column: no run
-            row = session.get(models.Run, run_id, with_for_update=lock) if run_id <= _MAX_ID else None
-        elif isinstance(ref, str):
-            query = select(models.Run).where(models.Run.name == ref.strip())
-            row = session.scalar(query.with_for_update() if lock else query)
-        else:
-            raise StoreValueError(f"a run is named by its id or name, got {ref!r}")
-        if row is None:
-            raise RunNotFoundError(self._no_run_message(session, ref))
-        return row
 
-    def _no_run_message(self, session: Session, ref: RunRef) -> str:
-        shown = ref.id if isinstance(ref, Run) else ref
-        message = f"no run {shown!r} in store {display_url(self.url)}"
-        if isinstance(ref, str) and not ref.strip().isdigit():
-            names = session.scalars(select(models.Run.name)).all()
-            close = difflib.get_close_matches(ref.strip(), names, n=1)
-            if close:
-                return f"{message}; did you mean '{close[0]}'?"
-        return f"{message}; `navrl runs list` shows the runs it holds"
+def no_run_message(session: Session, ref: RunRef, *, url: str) -> str:
+    """Why ``ref`` names no run of store ``url``, with the closest name when there is one."""
+    shown = ref.id if isinstance(ref, Run) else ref
+    message = f"no run {shown!r} in store {display_url(url)}"
+    if isinstance(ref, str) and not ref.strip().isdigit():
+        names = session.scalars(select(models.Run.name)).all()
+        close = difflib.get_close_matches(ref.strip(), names, n=1)
+        if close:
+            return f"{message}; did you mean '{close[0]}'?"
+    return f"{message}; `navrl runs list` shows the runs it holds"
 
-    def _run_id(self, ref: RunRef) -> int:
-        """The id of ``ref`` without a query when it is an id or a Run (hot paths)."""
-        if isinstance(ref, Run):
-            return ref.id
-        if isinstance(ref, int) and not isinstance(ref, bool):
-            return ref
-        return self.get_run(ref).id
 
-    def _generate_name(self, session: Session, run_id: int) -> str:
-        for _ in range(100):
-            name = f"{self._rng.choice(_ADJECTIVES)}-{self._rng.choice(_NOUNS)}-{run_id}"
-            if session.scalar(select(models.Run.id).where(models.Run.name == name)) is None:
-                return name
-        return f"run-{run_id}-{secrets.token_hex(4)}"  # every pair taken for this id: a user's doing
+def _generate_name(session: Session, run_id: int, rng: random.Random) -> str:
+    for _ in range(100):
+        name = f"{rng.choice(_ADJECTIVES)}-{rng.choice(_NOUNS)}-{run_id}"
+        if session.scalar(select(models.Run.id).where(models.Run.name == name)) is None:
+            return name
+    return f"run-{run_id}-{secrets.token_hex(4)}"  # every pair taken for this id: a user's doing
 
-    def _check_name_free(self, session: Session, name: str, *, run_id: int | None = None) -> None:
-        holder = session.scalar(select(models.Run.id).where(models.Run.name == name))
-        if holder is not None and holder != run_id:
-            raise StoreConflictError(
-                f"a run named '{name}' already exists (run {holder}); choose another name, "
-                "or give none to get a generated one"
-            )
 
-    def create_run(
-        self,
-        *,
-        algo: str,
-        world: str,
-        config: Mapping[str, Any],
-        seed: int,
-        steps_planned: int,
-        name: str | None = None,
-        tags: Iterable[str] = (),
-        notes: str = "",
-    ) -> Run:
-        """Store a new run with status ``created``; ``name`` is generated when not given.
+def _check_name_free(session: Session, name: str, *, run_id: int | None = None) -> None:
+    holder = session.scalar(select(models.Run.id).where(models.Run.name == name))
+    if holder is not None and holder != run_id:
+        raise StoreConflictError(
+            f"a run named '{name}' already exists (run {holder}); choose another name, "
+            "or give none to get a generated one"
+        )
 
-        ``config`` is the full config as plain data (``navrl.config.to_dict``); non-finite
-        floats in it are kept.
-        """
-        algo = _as_text(algo, "algo", 32)
-        world = _as_text(world, "world", 256)
-        seed = _as_int(seed, "seed", minimum=None)
-        steps_planned = _as_int(steps_planned, "steps_planned")
-        if name is not None:
-            name = _check_name(name)
-        tag_list = self._check_tags(tags)
-        if not isinstance(notes, str):
-            raise StoreValueError(f"notes must be a string, got {notes!r}")
-        if not isinstance(config, Mapping):
-            raise StoreValueError(f"config must be a table of settings, got {type(config).__name__}")
-        encoded = _encode_json(config)
-        host, pid = socket.gethostname(), os.getpid()
 
-        def work(session: Session) -> Run:
-            if name is not None:
-                self._check_name_free(session, name)
-            row = models.Run(
-                name=name or f"~pending-{secrets.token_hex(8)}",
-                algo=algo,
-                world=world,
-                status="created",
-                config=encoded,
-                seed=seed,
-                steps_done=0,
-                steps_planned=steps_planned,
-                created_at=_now(),
-                started_at=None,
-                finished_at=None,
-                navrl_version=__version__,
-                host=host,
-                pid=pid,
-                tags=tag_list,
-                notes=notes,
-            )
-            session.add(row)
-            session.flush()  # assigns the id a generated name ends with
-            if name is None:
-                row.name = self._generate_name(session, row.id)
-                session.flush()
-            return _run_dc(row)
+def _check_tags(tags: Iterable[str]) -> list[str]:
+    if isinstance(tags, str):
+        raise StoreValueError(f"tags must be a list of strings, got the string {tags!r}")
+    tag_list = list(tags)
+    for tag in tag_list:
+        _as_text(tag, "a tag", 64)
+    return list(dict.fromkeys(tag_list))
 
-        return self._write(work)
 
-    @staticmethod
-    def _check_tags(tags: Iterable[str]) -> list[str]:
-        if isinstance(tags, str):
-            raise StoreValueError(f"tags must be a list of strings, got the string {tags!r}")
-        tag_list = list(tags)
-        for tag in tag_list:
-            _as_text(tag, "a tag", 64)
-        return list(dict.fromkeys(tag_list))
+def _check_notes(notes: Any) -> str:
+    if not isinstance(notes, str):
+        raise StoreValueError(f"notes must be a string, got {notes!r}")
+    return notes
 
-    def get_run(self, ref: RunRef) -> Run:
-        """The run with this id (an int or a string of digits) or name."""
-        return self._read(lambda session: _run_dc(self._run_row(session, ref)))
 
-    def list_runs(
-        self,
-        *,
-        status: str | None = None,
-        algo: str | None = None,
-        world: str | None = None,
-        tag: str | None = None,
-    ) -> list[Run]:
-        """Runs in id order, optionally only those with this status, algorithm, world or tag."""
-        if status is not None:
-            _check_choice(status, RUN_STATUSES, "status")
-        query = select(models.Run).order_by(models.Run.id)
-        for column, wanted in (
-            (models.Run.status, status),
-            (models.Run.algo, algo),
-            (models.Run.world, world),
-        ):
-            if wanted is not None:
-                query = query.where(column == wanted)
-        runs = self._read(lambda session: [_run_dc(row) for row in session.scalars(query)])
-        return [run for run in runs if tag is None or tag in run.tags]  # JSON containment is not portable SQL
+def new_run_columns(
+    *,
+    algo: str,
+    world: str,
+    config: Mapping[str, Any],
+    seed: int,
+    steps_planned: int,
+    name: str | None,
+    tags: Iterable[str],
+    notes: str,
+) -> dict[str, Any]:
+    """The checked columns of a run to create (:meth:`Store.create_run`), owned by this
+    process; ``name`` None when one is to be generated."""
+    algo = _as_text(algo, "algo", 32)
+    world = _as_text(world, "world", 256)
+    seed = _as_int(seed, "seed", minimum=None)
+    steps_planned = _as_int(steps_planned, "steps_planned")
+    if name is not None:
+        name = _check_name(name)
+    tag_list = _check_tags(tags)
+    notes = _check_notes(notes)
+    if not isinstance(config, Mapping):
+        raise StoreValueError(f"config must be a table of settings, got {type(config).__name__}")
+    encoded = _encode_json(config)
+    return {
+        "name": name,
+        "algo": algo,
+        "world": world,
+        "config": encoded,
+        "seed": seed,
+        "steps_planned": steps_planned,
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        "tags": tag_list,
+        "notes": notes,
+    }
 
-    def update_status(self, ref: RunRef, status: RunStatus, *, steps_done: int | None = None) -> Run:
-        """Move a run to ``status``, checking the change is allowed.
 
-        ``running`` takes the run's lease: this process becomes the owner (host, pid, a fresh
-        heartbeat) in the same transaction that checks no other live process holds it
-        (:class:`RunOwnedError` names that owner); a run whose owner is gone (a dead pid on
-        this host, a lease older than ``LEASE_TIMEOUT_S``) is taken over. Only the owner moves
-        a `running` run on. ``finished`` and ``failed`` record the finish time. Allowed
-        changes: created → running/failed; running → running/interrupted/finished/failed, or
-        back to created before its first step (a start that failed); interrupted →
-        running/failed; finished and failed → running (a resume).
-        """
-        _check_choice(status, RUN_STATUSES, "status")
-        if steps_done is not None:
-            steps_done = _as_int(steps_done, "steps_done")
-        host, pid = socket.gethostname(), os.getpid()
+def create_run(session: Session, columns: Mapping[str, Any], rng: random.Random) -> Run:
+    """Insert a run with status ``created`` from :func:`new_run_columns`; a missing name is
+    generated (drawn from ``rng``) once the id is known."""
+    name = columns["name"]
+    if name is not None:
+        _check_name_free(session, name)
+    row = models.Run(
+        **{**columns, "name": name or f"~pending-{secrets.token_hex(8)}"},
+        status="created",
+        steps_done=0,
+        created_at=_now(),
+        started_at=None,
+        finished_at=None,
+        navrl_version=__version__,
+    )
+    session.add(row)
+    session.flush()  # assigns the id a generated name ends with
+    if name is None:
+        row.name = _generate_name(session, row.id, rng)
+        session.flush()
+    return _run_dc(row)
 
-        def work(session: Session) -> Run:
-            row = self._run_row(session, ref, lock=True)
-            allowed = _TRANSITIONS[row.status]
-            if row.status == "running" and status == "created" and row.steps_done == 0:
-                allowed = allowed | {"created"}
-            if status not in allowed:
-                raise StoreConflictError(
-                    f"run {row.id} ({row.name}) is {row.status}; it cannot become {status} "
-                    f"(from {row.status} it can become {', '.join(sorted(allowed))})"
-                )
-            _check_owner(row, "start" if status == "running" else f"mark {status}")
-            now = _now()
-            if status == "running":
-                row.started_at = row.started_at or now
-                row.finished_at = None
-                row.host, row.pid = host, pid
-                row.heartbeat_at = now
-            else:
-                row.heartbeat_at = None
-            if status in ("finished", "failed"):
-                row.finished_at = now
-            elif status == "created":
-                row.started_at = None
-            row.status = status
-            if steps_done is not None:
-                row.steps_done = steps_done
-            return _run_dc(row)
 
-        return self._write(work)
+def get_run(session: Session, ref: RunRef, *, url: str) -> Run:
+    """The run ``ref`` names (its id, as an int or digits, its name, or its record)."""
+    return _run_dc(run_row(session, ref, url=url))
 
-    def check_writable(self, ref: RunRef) -> None:
-        """Raise StoreError now if this store cannot be written (a read-only file or role), so
-        that a long computation is not thrown away at the end: rewrites ``ref``'s row with
-        itself in a transaction that is rolled back."""
-        run_id = self._run_id(ref)
-        try:
-            with (
-                self.engine.execution_options(**{_WRITE: True}).connect() as connection,
-                connection.begin() as transaction,
-            ):
-                connection.execute(
-                    sa.update(models.Run).where(models.Run.id == run_id).values(notes=models.Run.notes)
-                )
-                transaction.rollback()
-        except SQLAlchemyError as exc:
-            if isinstance(exc, DBAPIError) and _is_transient(exc):
-                return  # locked by a writer: writable, only busy (the write later waits its turn)
-            reason = str(exc.orig).strip() if isinstance(exc, DBAPIError) else str(exc)
-            raise StoreError(
-                f"store {display_url(self.url)} cannot be written ({reason}); nothing was done: "
-                "give a store this user may write"
-            ) from None
 
-    def heartbeat(self, ref: RunRef) -> Run:
-        """Renew this process's lease on a `running` run. Raises :class:`RunOwnedError` when
-        the run is no longer this process's (another took it over after the lease lapsed)."""
+def list_runs(
+    session: Session, *, status: str | None, algo: str | None, world: str | None, tag: str | None
+) -> list[Run]:
+    """Runs in id order, only those with the given status, algorithm, world and tag."""
+    query = select(models.Run).order_by(models.Run.id)
+    for column, wanted in (
+        (models.Run.status, status),
+        (models.Run.algo, algo),
+        (models.Run.world, world),
+    ):
+        if wanted is not None:
+            query = query.where(column == wanted)
+    runs = [_run_dc(row) for row in session.scalars(query)]
+    return [run for run in runs if tag is None or tag in run.tags]  # JSON containment is not portable SQL
 
-        def work(session: Session) -> Run:
-            row = self._run_row(session, ref, lock=True)
-            if row.status != "running" or not _is_me(row):
-                raise RunOwnedError(
-                    f"run {row.id} ({row.name}) is no longer trained by this process: it is "
-                    f"{row.status}, last owned by process {row.pid} on {row.host}"
-                )
-            row.heartbeat_at = _now()
-            return _run_dc(row)
 
-        return self._write(work)
+def update_status(
+    session: Session, ref: RunRef, status: RunStatus, *, steps_done: int | None, url: str
+) -> Run:
+    """Move a run to ``status`` if that change is allowed and this process may make it
+    (:meth:`Store.update_status`)."""
+    row = run_row(session, ref, url=url, lock=True)
+    allowed = _TRANSITIONS[row.status]
+    if row.status == "running" and status == "created" and row.steps_done == 0:
+        allowed = allowed | {"created"}
+    if status not in allowed:
+        raise StoreConflictError(
+            f"run {row.id} ({row.name}) is {row.status}; it cannot become {status} "
+            f"(from {row.status} it can become {', '.join(sorted(allowed))})"
+        )
+    _check_owner(row, "start" if status == "running" else f"mark {status}")
+    now = _now()
+    if status == "running":
+        row.started_at = row.started_at or now
+        row.finished_at = None
+        row.host, row.pid = socket.gethostname(), os.getpid()
+        row.heartbeat_at = now
+    else:
+        row.heartbeat_at = None
+    if status in ("finished", "failed"):
+        row.finished_at = now
+    elif status == "created":
+        row.started_at = None
+    row.status = status
+    if steps_done is not None:
+        row.steps_done = steps_done
+    return _run_dc(row)
 
-    def update_run(
-        self,
-        ref: RunRef,
-        *,
-        steps_done: int | None = None,
-        steps_planned: int | None = None,
-        name: str | None = None,
-        tags: Iterable[str] | None = None,
-        notes: str | None = None,
-    ) -> Run:
-        """Change a run's progress, plan, name, tags or notes (the status: :meth:`update_status`)."""
-        if steps_done is not None:
-            steps_done = _as_int(steps_done, "steps_done")
-        if steps_planned is not None:
-            steps_planned = _as_int(steps_planned, "steps_planned")
-        if name is not None:
-            name = _check_name(name)
-        tag_list = None if tags is None else self._check_tags(tags)
-        if notes is not None and not isinstance(notes, str):
-            raise StoreValueError(f"notes must be a string, got {notes!r}")
 
-        def work(session: Session) -> Run:
-            row = self._run_row(session, ref, lock=True)
-            _check_owner(row, "change")
-            if name is not None:
-                self._check_name_free(session, name, run_id=row.id)
-                row.name = name
-            if steps_done is not None:
-                row.steps_done = steps_done
-            if steps_planned is not None:
-                row.steps_planned = steps_planned
-            if tag_list is not None:
-                row.tags = tag_list
-            if notes is not None:
-                row.notes = notes
-            return _run_dc(row)
+def heartbeat(session: Session, ref: RunRef, *, url: str) -> Run:
+    """Renew this process's lease on a `running` run (RunOwnedError when it is not ours)."""
+    row = run_row(session, ref, url=url, lock=True)
+    if row.status != "running" or not _is_me(row):
+        raise RunOwnedError(
+            f"run {row.id} ({row.name}) is no longer trained by this process: it is "
+            f"{row.status}, last owned by process {row.pid} on {row.host}"
+        )
+    row.heartbeat_at = _now()
+    return _run_dc(row)
 
-        return self._write(work)
 
-    def delete_run(self, ref: RunRef) -> Run:
-        """Delete a run with its checkpoints, metrics and evaluations; returns what it was."""
+def run_changes(
+    *,
+    steps_done: int | None,
+    steps_planned: int | None,
+    name: str | None,
+    tags: Iterable[str] | None,
+    notes: str | None,
+) -> dict[str, Any]:
+    """The checked changes of :meth:`Store.update_run`: the given columns only."""
+    changes: dict[str, Any] = {}
+    if steps_done is not None:
+        changes["steps_done"] = _as_int(steps_done, "steps_done")
+    if steps_planned is not None:
+        changes["steps_planned"] = _as_int(steps_planned, "steps_planned")
+    if name is not None:
+        changes["name"] = _check_name(name)
+    if tags is not None:
+        changes["tags"] = _check_tags(tags)
+    if notes is not None:
+        changes["notes"] = _check_notes(notes)
+    return changes
 
-        def work(session: Session) -> Run:
-            row = self._run_row(session, ref, lock=True)
-            _check_owner(row, "delete")
-            gone = _run_dc(row)
-            # The database cascades to every child table (ON DELETE CASCADE): one statement,
-            # however many metric rows the run has.
-            session.execute(delete(models.Run).where(models.Run.id == row.id))
-            return gone
 
-        return self._write(work)
+def update_run(session: Session, ref: RunRef, changes: Mapping[str, Any], *, url: str) -> Run:
+    """Apply :func:`run_changes` to a run."""
+    row = run_row(session, ref, url=url, lock=True)
+    _check_owner(row, "change")
+    if "name" in changes:
+        _check_name_free(session, changes["name"], run_id=row.id)
+    for column, value in changes.items():
+        setattr(row, column, value)
+    return _run_dc(row)
 
-    def rewind(self, ref: RunRef, step: int) -> Run:
-        """Forget everything a run recorded after ``step`` and set its steps done to ``step``.
 
-        Resuming from a checkpoint at ``step`` after a crash replays the steps after it;
-        rewinding first lets them be logged again exactly as an uninterrupted run would.
-        """
-        step = _as_int(step, "step")
+def delete_run(session: Session, ref: RunRef, *, url: str) -> Run:
+    """Delete a run with its checkpoints, metrics and evaluations; returns what it was."""
+    row = run_row(session, ref, url=url, lock=True)
+    _check_owner(row, "delete")
+    gone = _run_dc(row)
+    # The database cascades to every child table (ON DELETE CASCADE): one statement,
+    # however many metric rows the run has.
+    session.execute(delete(models.Run).where(models.Run.id == row.id))
+    return gone
 
-        def work(session: Session) -> Run:
-            row = self._run_row(session, ref, lock=True)
-            _check_owner(row, "rewind")
-            for table, column in (
-                (models.Metric, models.Metric.step),
-                (models.Evaluation, models.Evaluation.step),
-                (models.Checkpoint, models.Checkpoint.step),
-            ):
-                session.execute(delete(table).where(table.run_id == row.id, column > step))
-            row.steps_done = step
-            return _run_dc(row)
 
-        return self._write(work)
+def rewind(session: Session, ref: RunRef, step: int, *, url: str) -> Run:
+    """Delete what a run recorded after ``step``; its steps done become ``step``."""
+    row = run_row(session, ref, url=url, lock=True)
+    _check_owner(row, "rewind")
+    for table, column in (
+        (models.Metric, models.Metric.step),
+        (models.Evaluation, models.Evaluation.step),
+        (models.Checkpoint, models.Checkpoint.step),
+    ):
+        session.execute(delete(table).where(table.run_id == row.id, column > step))
+    row.steps_done = step
+    return _run_dc(row)

@@ -15,39 +15,44 @@ from __future__ import annotations
 import random
 import secrets
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager, suppress
-from typing import Self, TypeVar
+from typing import Any, Self, TypeVar
 
+import sqlalchemy as sa
 from sqlalchemy.engine import Engine
 from sqlalchemy.exc import DBAPIError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
+from navrl.store import models, runs
 from navrl.store.checkpoints import CheckpointStore
 from navrl.store.engine import _WRITE, _create_engine, _is_transient, _open_error, _translate
 from navrl.store.errors import (
     SchemaVersionError,
     StoreBusyError,
+    StoreError,
     StoreValueError,
 )
 from navrl.store.evaluations import EvaluationStore
 from navrl.store.metrics import MetricStore
-from navrl.store.runs import RunStore
+from navrl.store.models import RUN_STATUSES
+from navrl.store.records import Run, RunRef, RunStatus
 from navrl.store.schema import (
     SCHEMA_REVISION,
     _migrate,
     _schema_status,
 )
 from navrl.store.urls import display_url, resolve_store_url
+from navrl.store.values import _as_int, _check_choice
 
 T = TypeVar("T")
 
 
-class Store(RunStore, MetricStore, CheckpointStore, EvaluationStore):
+class Store(MetricStore, CheckpointStore, EvaluationStore):
     """A navrl run store. Open with :meth:`Store.open`; use as a context manager or :meth:`close`.
 
-    Its methods are grouped by what they store: runs (:class:`RunStore`), metrics, checkpoints
-    and evaluations; this class holds the engine and the transactions they all go through."""
+    Its methods are grouped by what they store: runs, metrics, checkpoints and evaluations;
+    this class holds the engine and the transactions they all go through."""
 
     def __init__(
         self, engine: Engine, url: str, *, max_attempts: int, backoff_s: float, max_backoff_s: float
@@ -184,3 +189,139 @@ class Store(RunStore, MetricStore, CheckpointStore, EvaluationStore):
 
     def _write(self, work: Callable[[Session], T]) -> T:
         return self._transact(work, write=True)
+
+    def _run_row(self, session: Session, ref: RunRef, *, lock: bool = False) -> models.Run:
+        return runs.run_row(session, ref, url=self.url, lock=lock)
+
+    def _no_run_message(self, session: Session, ref: RunRef) -> str:
+        return runs.no_run_message(session, ref, url=self.url)
+
+    def _run_id(self, ref: RunRef) -> int:
+        """The id of ``ref`` without a query when it is an id or a Run (hot paths)."""
+        if isinstance(ref, Run):
+            return ref.id
+        if isinstance(ref, int) and not isinstance(ref, bool):
+            return ref
+        return self.get_run(ref).id
+
+    # -- runs -----------------------------------------------------------------------------
+
+    def create_run(
+        self,
+        *,
+        algo: str,
+        world: str,
+        config: Mapping[str, Any],
+        seed: int,
+        steps_planned: int,
+        name: str | None = None,
+        tags: Iterable[str] = (),
+        notes: str = "",
+    ) -> Run:
+        """Store a new run with status ``created``; ``name`` is generated when not given.
+
+        ``config`` is the full config as plain data (``navrl.config.to_dict``); non-finite
+        floats in it are kept.
+        """
+        columns = runs.new_run_columns(
+            algo=algo,
+            world=world,
+            config=config,
+            seed=seed,
+            steps_planned=steps_planned,
+            name=name,
+            tags=tags,
+            notes=notes,
+        )
+        return self._write(lambda s: runs.create_run(s, columns, self._rng))
+
+    def get_run(self, ref: RunRef) -> Run:
+        """The run with this id (an int or a string of digits) or name."""
+        return self._read(lambda s: runs.get_run(s, ref, url=self.url))
+
+    def list_runs(
+        self,
+        *,
+        status: str | None = None,
+        algo: str | None = None,
+        world: str | None = None,
+        tag: str | None = None,
+    ) -> list[Run]:
+        """Runs in id order, optionally only those with this status, algorithm, world or tag."""
+        if status is not None:
+            _check_choice(status, RUN_STATUSES, "status")
+        return self._read(lambda s: runs.list_runs(s, status=status, algo=algo, world=world, tag=tag))
+
+    def update_status(self, ref: RunRef, status: RunStatus, *, steps_done: int | None = None) -> Run:
+        """Move a run to ``status``, checking the change is allowed.
+
+        ``running`` takes the run's lease: this process becomes the owner (host, pid, a fresh
+        heartbeat) in the same transaction that checks no other live process holds it
+        (:class:`RunOwnedError` names that owner); a run whose owner is gone (a dead pid on
+        this host, a lease older than ``LEASE_TIMEOUT_S``) is taken over. Only the owner moves
+        a `running` run on. ``finished`` and ``failed`` record the finish time. Allowed
+        changes: created → running/failed; running → running/interrupted/finished/failed, or
+        back to created before its first step (a start that failed); interrupted →
+        running/failed; finished and failed → running (a resume).
+        """
+        _check_choice(status, RUN_STATUSES, "status")
+        if steps_done is not None:
+            steps_done = _as_int(steps_done, "steps_done")
+        return self._write(lambda s: runs.update_status(s, ref, status, steps_done=steps_done, url=self.url))
+
+    def check_writable(self, ref: RunRef) -> None:
+        """Raise StoreError now if this store cannot be written (a read-only file or role), so
+        that a long computation is not thrown away at the end: rewrites ``ref``'s row with
+        itself in a transaction that is rolled back."""
+        run_id = self._run_id(ref)
+        try:
+            with (
+                self.engine.execution_options(**{_WRITE: True}).connect() as connection,
+                connection.begin() as transaction,
+            ):
+                connection.execute(
+                    sa.update(models.Run).where(models.Run.id == run_id).values(notes=models.Run.notes)
+                )
+                transaction.rollback()
+        except SQLAlchemyError as exc:
+            if isinstance(exc, DBAPIError) and _is_transient(exc):
+                return  # locked by a writer: writable, only busy (the write later waits its turn)
+            reason = str(exc.orig).strip() if isinstance(exc, DBAPIError) else str(exc)
+            raise StoreError(
+                f"store {display_url(self.url)} cannot be written ({reason}); nothing was done: "
+                "give a store this user may write"
+            ) from None
+
+    def heartbeat(self, ref: RunRef) -> Run:
+        """Renew this process's lease on a `running` run. Raises :class:`RunOwnedError` when
+        the run is no longer this process's (another took it over after the lease lapsed)."""
+        return self._write(lambda s: runs.heartbeat(s, ref, url=self.url))
+
+    def update_run(
+        self,
+        ref: RunRef,
+        *,
+        steps_done: int | None = None,
+        steps_planned: int | None = None,
+        name: str | None = None,
+        tags: Iterable[str] | None = None,
+        notes: str | None = None,
+    ) -> Run:
+        """Change a run's progress, plan, name, tags or notes (the status: :meth:`update_status`)."""
+        changes = runs.run_changes(
+            steps_done=steps_done, steps_planned=steps_planned, name=name, tags=tags, notes=notes
+        )
+        return self._write(lambda s: runs.update_run(s, ref, changes, url=self.url))
+
+    def delete_run(self, ref: RunRef) -> Run:
+        """Delete a run with its checkpoints, metrics and evaluations; returns what it was."""
+        return self._write(lambda s: runs.delete_run(s, ref, url=self.url))
+
+    def rewind(self, ref: RunRef, step: int) -> Run:
+        """Forget everything a run recorded after ``step`` and set its steps done to ``step``.
+
+        Resuming from a checkpoint at ``step`` after a crash replays the steps after it;
+        rewinding first lets them be logged again exactly as an uninterrupted run would.
+        """
+        step = _as_int(step, "step")
+        return self._write(lambda s: runs.rewind(s, ref, step, url=self.url))
