@@ -15,7 +15,7 @@ from __future__ import annotations
 import random
 import secrets
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager, suppress
 from typing import Any, Self, TypeVar
 
@@ -24,19 +24,20 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.exc import DBAPIError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
-from navrl.store import models, runs
+from navrl.store import metrics, models, runs
 from navrl.store.checkpoints import CheckpointStore
 from navrl.store.engine import _WRITE, _create_engine, _is_transient, _open_error, _translate
 from navrl.store.errors import (
     SchemaVersionError,
     StoreBusyError,
+    StoreConflictError,
     StoreError,
     StoreValueError,
 )
 from navrl.store.evaluations import EvaluationStore
-from navrl.store.metrics import MetricStore
+from navrl.store.metrics import MetricLogger
 from navrl.store.models import RUN_STATUSES
-from navrl.store.records import Run, RunRef, RunStatus
+from navrl.store.records import MetricSeries, Run, RunRef, RunStatus
 from navrl.store.schema import (
     SCHEMA_REVISION,
     _migrate,
@@ -48,7 +49,7 @@ from navrl.store.values import _as_int, _check_choice
 T = TypeVar("T")
 
 
-class Store(MetricStore, CheckpointStore, EvaluationStore):
+class Store(CheckpointStore, EvaluationStore):
     """A navrl run store. Open with :meth:`Store.open`; use as a context manager or :meth:`close`.
 
     Its methods are grouped by what they store: runs, metrics, checkpoints and evaluations;
@@ -63,7 +64,7 @@ class Store(MetricStore, CheckpointStore, EvaluationStore):
         self._max_attempts = max_attempts
         self._backoff_s = backoff_s
         self._max_backoff_s = max_backoff_s
-        self._raw_inserts: dict[str, str | None] = {}  # table name -> driver-level INSERT, see _insert_rows
+        self._raw_inserts: dict[str, str | None] = {}  # table name -> INSERT, see _raw_insert_sql
         self._read_sessions = sessionmaker(engine, expire_on_commit=False)
         self._write_sessions = sessionmaker(
             engine.execution_options(**{_WRITE: True}), expire_on_commit=False
@@ -192,9 +193,6 @@ class Store(MetricStore, CheckpointStore, EvaluationStore):
 
     def _run_row(self, session: Session, ref: RunRef, *, lock: bool = False) -> models.Run:
         return runs.run_row(session, ref, url=self.url, lock=lock)
-
-    def _no_run_message(self, session: Session, ref: RunRef) -> str:
-        return runs.no_run_message(session, ref, url=self.url)
 
     def _run_id(self, ref: RunRef) -> int:
         """The id of ``ref`` without a query when it is an id or a Run (hot paths)."""
@@ -325,3 +323,55 @@ class Store(MetricStore, CheckpointStore, EvaluationStore):
         """
         step = _as_int(step, "step")
         return self._write(lambda s: runs.rewind(s, ref, step, url=self.url))
+
+    # -- metrics --------------------------------------------------------------------------
+
+    def log_metrics(self, ref: RunRef, rows: Iterable[Sequence[Any]]) -> int:
+        """Store a batch of ``(key, step, value)`` or ``(key, step, value, wall_time)`` rows.
+
+        One transaction for the whole batch: all rows are stored or none. Each (key, step)
+        is stored once per run; NaN and ±inf are kept. ``wall_time`` (seconds since the
+        epoch) defaults to now. Returns the number of rows stored.
+        """
+        run_id = self._run_id(ref)
+        params, batch = metrics.metric_params(run_id, rows)
+        if not params:
+            return 0
+        table = models.Metric.__table__
+        try:
+            self._write(lambda s: metrics.insert_rows(s, table, params, self._raw_insert_sql(table)))
+        except StoreConflictError:
+            raise self._read(lambda s: metrics.metric_conflict(s, run_id, batch, url=self.url)) from None
+        return len(params)
+
+    def _raw_insert_sql(self, table: sa.Table) -> str | None:
+        """:func:`metrics.raw_insert_sql` for this store's dialect, compiled once per table."""
+        if table.name not in self._raw_inserts:
+            self._raw_inserts[table.name] = metrics.raw_insert_sql(self.engine.dialect, table)
+        return self._raw_inserts[table.name]
+
+    def log_step(self, ref: RunRef, step: int, values: Mapping[str, float]) -> int:
+        """Store several metrics of one step: ``log_step(run, 500, {"loss": 0.1, "q_mean": 3.2})``."""
+        return self.log_metrics(ref, [(key, step, value) for key, value in values.items()])
+
+    def metric_logger(self, ref: RunRef, *, flush_every: int = 1000) -> MetricLogger:
+        """A buffer that writes a run's metrics in batches of ``flush_every`` rows."""
+        return MetricLogger(self, self._run_id(ref), flush_every=flush_every)
+
+    def metric_keys(self, ref: RunRef) -> list[str]:
+        """The metric keys a run has, sorted."""
+        return self._read(lambda s: metrics.metric_keys(s, self._run_row(s, ref).id))
+
+    def metric_history(
+        self, ref: RunRef, key: str, *, min_step: int | None = None, max_step: int | None = None
+    ) -> MetricSeries:
+        """One metric of a run in step order, optionally only steps in [min_step, max_step]."""
+        return self._read(
+            lambda s: metrics.metric_history(
+                s, self._run_row(s, ref).id, key, min_step=min_step, max_step=max_step
+            )
+        )
+
+    def last_metrics(self, ref: RunRef) -> dict[str, tuple[int, float]]:
+        """Each metric key of a run → (its last step, its value there)."""
+        return self._read(lambda s: metrics.last_metrics(s, self._run_row(s, ref).id))
