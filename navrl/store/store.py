@@ -24,10 +24,11 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.exc import DBAPIError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
-from navrl.store import metrics, models, runs
-from navrl.store.checkpoints import CheckpointStore
+from navrl.store import checkpoints, metrics, models, runs
+from navrl.store.checkpoints import _checkpoint_id
 from navrl.store.engine import _WRITE, _create_engine, _is_transient, _open_error, _translate
 from navrl.store.errors import (
+    CheckpointNotFoundError,
     SchemaVersionError,
     StoreBusyError,
     StoreConflictError,
@@ -36,8 +37,17 @@ from navrl.store.errors import (
 )
 from navrl.store.evaluations import EvaluationStore
 from navrl.store.metrics import MetricLogger
-from navrl.store.models import RUN_STATUSES
-from navrl.store.records import MetricSeries, Run, RunRef, RunStatus
+from navrl.store.models import BLOB_PARTS, RUN_STATUSES
+from navrl.store.records import (
+    BlobPart,
+    Checkpoint,
+    CheckpointKind,
+    CheckpointRef,
+    MetricSeries,
+    Run,
+    RunRef,
+    RunStatus,
+)
 from navrl.store.schema import (
     SCHEMA_REVISION,
     _migrate,
@@ -49,7 +59,7 @@ from navrl.store.values import _as_int, _check_choice
 T = TypeVar("T")
 
 
-class Store(CheckpointStore, EvaluationStore):
+class Store(EvaluationStore):
     """A navrl run store. Open with :meth:`Store.open`; use as a context manager or :meth:`close`.
 
     Its methods are grouped by what they store: runs, metrics, checkpoints and evaluations;
@@ -375,3 +385,102 @@ class Store(CheckpointStore, EvaluationStore):
     def last_metrics(self, ref: RunRef) -> dict[str, tuple[int, float]]:
         """Each metric key of a run → (its last step, its value there)."""
         return self._read(lambda s: metrics.last_metrics(s, self._run_row(s, ref).id))
+
+    # -- checkpoints ----------------------------------------------------------------------
+
+    def save_checkpoint(
+        self,
+        ref: RunRef,
+        *,
+        step: int,
+        state: bytes | None,
+        weights: bytes | None = None,
+        kind: CheckpointKind = "periodic",
+        eval_metrics: Mapping[str, Any] | None = None,
+        keep_periodic: int | None = None,
+    ) -> Checkpoint:
+        """Store a checkpoint of a run at ``step``: its full resumable ``state`` and/or ``weights``.
+
+        The bytes are opaque to the store (the learner's ``torch.save`` of tensors and arrays);
+        their size and sha256 are recorded and checked at every load. The checkpoint becomes
+        visible only complete, in one transaction. With ``keep_periodic`` the run's older
+        periodic states beyond that many are pruned in the same transaction (see
+        :meth:`prune_checkpoints`).
+        """
+        columns, blobs, keep = checkpoints.new_checkpoint(
+            step=step,
+            state=state,
+            weights=weights,
+            kind=kind,
+            eval_metrics=eval_metrics,
+            keep_periodic=keep_periodic,
+        )
+        return self._write(
+            lambda s: checkpoints.save_checkpoint(
+                s, self._run_row(s, ref).id, columns, blobs, keep_periodic=keep
+            )
+        )
+
+    def prune_checkpoints(self, ref: RunRef, *, keep: int) -> int:
+        """Drop the resumable state of all but the ``keep`` newest periodic checkpoints of a run.
+
+        Their weights-only snapshots stay (a checkpoint without one is deleted). 'best' and
+        'final' checkpoints are never pruned. Returns how many states were dropped.
+        """
+        keep = _as_int(keep, "keep")
+        return self._write(lambda s: checkpoints.prune(s, self._run_row(s, ref).id, keep))
+
+    def list_checkpoints(self, ref: RunRef) -> list[Checkpoint]:
+        """A run's checkpoints by step (then by save order)."""
+        return self._read(lambda s: checkpoints.list_checkpoints(s, self._run_row(s, ref).id))
+
+    def latest_checkpoint(self, ref: RunRef, *, resumable: bool = True) -> Checkpoint | None:
+        """A run's checkpoint with the highest step (one with a full state, when ``resumable``)."""
+        return self._read(
+            lambda s: checkpoints.latest_checkpoint(s, self._run_row(s, ref).id, resumable=resumable)
+        )
+
+    def best_checkpoint(self, ref: RunRef) -> Checkpoint | None:
+        """A run's newest 'best' checkpoint (the trainer saves one each time evaluation improves)."""
+        return self._read(lambda s: checkpoints.best_checkpoint(s, self._run_row(s, ref).id))
+
+    def find_checkpoint(self, ref: RunRef, which: str | int = "last") -> Checkpoint:
+        """The checkpoint a user means by ``best``, ``last`` or a step number; raises if none."""
+        run = self.get_run(ref)
+        label = f"run {run.id} ({run.name})"
+        if which == "best":
+            found = self.best_checkpoint(run)
+            if found is None and self.latest_checkpoint(run, resumable=False) is None:
+                raise CheckpointNotFoundError(f"{label} has no checkpoint yet; train it first")
+            if found is None:
+                raise CheckpointNotFoundError(
+                    f"{label} has no best checkpoint (one is saved when an evaluation improves); "
+                    "use --checkpoint last or a step number"
+                )
+            return found
+        if which in ("last", "latest"):
+            found = self.latest_checkpoint(run, resumable=False)
+            if found is None:
+                raise CheckpointNotFoundError(f"{label} has no checkpoint yet; train it first")
+            return found
+        text = str(which).strip()
+        if not text.isdigit():
+            raise StoreValueError(f"checkpoint {which!r}: use best, last or a step number")
+        step = int(text)
+        stored = self.list_checkpoints(run)
+        at_step = [checkpoint for checkpoint in stored if checkpoint.step == step]
+        if not at_step:
+            steps = sorted({checkpoint.step for checkpoint in stored})
+            have = f"it has them at steps {', '.join(map(str, steps))}" if steps else "it has none yet"
+            raise CheckpointNotFoundError(f"{label} has no checkpoint at step {step}; {have}")
+        return max(at_step, key=lambda checkpoint: (checkpoint.resumable, checkpoint.id))
+
+    def get_checkpoint(self, checkpoint_id: int) -> Checkpoint:
+        return self._read(lambda s: checkpoints.get_checkpoint(s, checkpoint_id, url=self.url))
+
+    def load_checkpoint(self, checkpoint: CheckpointRef, part: BlobPart = "state") -> bytes:
+        """The bytes of one part of a checkpoint, after checking their size and sha256."""
+        _check_choice(part, BLOB_PARTS, "checkpoint part")
+        checkpoint_id = _checkpoint_id(checkpoint)
+        row, stored = self._read(lambda s: checkpoints.stored_part(s, checkpoint_id, part))
+        return checkpoints.verified_part(checkpoint_id, part, row, stored, url=self.url)
