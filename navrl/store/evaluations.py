@@ -1,8 +1,14 @@
-"""The store's evaluations and their episodes."""
+"""The evaluations repository: evaluations of a run's policy and their episodes.
+
+The functions that take a session work in the caller's transaction (the :class:`Store`
+facade opens one per public call) and return frozen :class:`Evaluation` and
+:class:`EpisodeResult` records; :func:`new_evaluation` checks an evaluation before its
+transaction begins.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from sqlalchemy import insert, select
@@ -24,7 +30,6 @@ from navrl.store.records import (
     CheckpointRef,
     EpisodeResult,
     Evaluation,
-    RunRef,
 )
 from navrl.store.urls import display_url
 from navrl.store.values import (
@@ -57,7 +62,7 @@ def _evaluation_dc(row: models.Evaluation) -> Evaluation:
     )
 
 
-def _checked_rates(rows: list[dict[str, Any]], rates: dict[str, Any]) -> dict[str, float]:
+def _checked_rates(rows: list[dict[str, Any]], rates: Mapping[str, Any]) -> dict[str, float]:
     """The outcome rates as finite floats, each checked against the episodes' outcomes."""
     n, checked = len(rows), {}
     for (field, rate), outcome in zip(rates.items(), OUTCOMES, strict=True):
@@ -71,151 +76,118 @@ def _checked_rates(rows: list[dict[str, Any]], rates: dict[str, Any]) -> dict[st
     return checked
 
 
-class EvaluationStore:
-    """Store methods for evaluations (a part of :class:`navrl.store.Store`)."""
-
-    def add_evaluation(
-        self,
-        ref: RunRef,
-        *,
-        step: int,
-        world: str,
-        eval_seed: int,
-        deterministic: bool,
-        episodes: Sequence[EpisodeResult],
-        success_rate: float,
-        collision_rate: float,
-        timeout_rate: float,
-        mean_return: float,
-        mean_steps: float,
-        mean_path_length_m: float,
-        spl: float,
-        checkpoint: CheckpointRef | None = None,
-    ) -> Evaluation:
-        """Store an evaluation of a run's policy at training ``step`` with its per-episode rows.
-
-        The summary is computed by the evaluator; the store checks that the outcome rates
-        agree with the episodes' outcomes and that every figure is finite.
-        """
-        step = _as_int(step, "evaluation step")
-        world = _as_text(world, "world", 256)
-        eval_seed = _as_int(eval_seed, "eval_seed", minimum=None)
-        if not isinstance(deterministic, bool):
-            raise StoreValueError(f"deterministic must be true or false, got {deterministic!r}")
-        rows = self._episode_rows(episodes)
-        n = len(rows)
-        rates = _checked_rates(
-            rows,
-            {"success_rate": success_rate, "collision_rate": collision_rate, "timeout_rate": timeout_rate},
+def _episode_rows(episodes: Sequence[EpisodeResult]) -> list[dict[str, Any]]:
+    if not episodes:
+        raise StoreValueError("an evaluation needs at least one episode")
+    rows = []
+    for index, episode in enumerate(episodes):
+        if not isinstance(episode, EpisodeResult):
+            raise StoreValueError(f"episode {index} must be an EpisodeResult, got {type(episode).__name__}")
+        where = f"episode {index}"
+        optimal = episode.optimal_distance_m
+        if optimal is not None:
+            optimal = _as_finite(optimal, f"{where}: optimal_distance_m")
+            if optimal < 0:
+                raise StoreValueError(f"{where}: optimal_distance_m must be >= 0, got {optimal}")
+        path = _as_finite(episode.path_length_m, f"{where}: path_length_m")
+        if path < 0:
+            raise StoreValueError(f"{where}: path_length_m must be >= 0, got {path}")
+        rows.append(
+            {
+                "index": index,
+                "seed": _as_int(episode.seed, f"{where}: seed", minimum=None),
+                "outcome": _check_choice(episode.outcome, OUTCOMES, f"{where}: outcome"),
+                "episode_return": _as_finite(episode.episode_return, f"{where}: episode_return"),
+                "steps": _as_int(episode.steps, f"{where}: steps"),
+                "path_length_m": path,
+                "optimal_distance_m": optimal,
+            }
         )
-        summary = {
-            "mean_return": _as_finite(mean_return, "mean_return"),
-            "mean_steps": _as_finite(mean_steps, "mean_steps"),
-            "mean_path_length_m": _as_finite(mean_path_length_m, "mean_path_length_m"),
-            "spl": _as_finite(spl, "spl"),
-        }
-        if not 0.0 <= summary["spl"] <= 1.0:
-            raise StoreValueError(f"spl must be in [0, 1], got {summary['spl']}")
-        checkpoint_id = None if checkpoint is None else _checkpoint_id(checkpoint)
+    return rows
 
-        def work(session: Session) -> Evaluation:
-            run_id = self._run_row(session, ref).id
-            if checkpoint_id is not None:
-                owner = session.scalar(
-                    select(models.Checkpoint.run_id).where(models.Checkpoint.id == checkpoint_id)
-                )
-                if owner != run_id:
-                    raise CheckpointNotFoundError(f"run {run_id} has no checkpoint {checkpoint_id}")
-            row = models.Evaluation(
-                run_id=run_id,
-                checkpoint_id=checkpoint_id,
-                step=step,
-                created_at=_now(),
-                world=world,
-                episodes=n,
-                eval_seed=eval_seed,
-                deterministic=deterministic,
-                navrl_version=__version__,
-                **rates,
-                **summary,
-            )
-            session.add(row)
-            session.flush()
-            session.execute(
-                insert(models.EvaluationEpisode.__table__),
-                [{"evaluation_id": row.id, **episode} for episode in rows],
-            )
-            return _evaluation_dc(row)
 
-        return self._write(work)
+def new_evaluation(
+    episodes: Sequence[EpisodeResult],
+    rates: Mapping[str, Any],
+    summary: Mapping[str, Any],
+    *,
+    step: int,
+    world: str,
+    eval_seed: int,
+    deterministic: bool,
+    checkpoint: CheckpointRef | None,
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """The checked arguments of :meth:`Store.add_evaluation` — the outcome ``rates`` (checked
+    against the episodes' outcomes) and the other ``summary`` figures by column name — as the
+    evaluation's columns and its episode rows."""
+    step = _as_int(step, "evaluation step")
+    world = _as_text(world, "world", 256)
+    eval_seed = _as_int(eval_seed, "eval_seed", minimum=None)
+    if not isinstance(deterministic, bool):
+        raise StoreValueError(f"deterministic must be true or false, got {deterministic!r}")
+    rows = _episode_rows(episodes)
+    checked_rates = _checked_rates(rows, rates)
+    figures = {field: _as_finite(value, field) for field, value in summary.items()}
+    if not 0.0 <= figures["spl"] <= 1.0:
+        raise StoreValueError(f"spl must be in [0, 1], got {figures['spl']}")
+    columns = {
+        "checkpoint_id": None if checkpoint is None else _checkpoint_id(checkpoint),
+        "step": step,
+        "world": world,
+        "episodes": len(rows),
+        "eval_seed": eval_seed,
+        "deterministic": deterministic,
+        **checked_rates,
+        **figures,
+    }
+    return columns, rows
 
-    @staticmethod
-    def _episode_rows(episodes: Sequence[EpisodeResult]) -> list[dict[str, Any]]:
-        if not episodes:
-            raise StoreValueError("an evaluation needs at least one episode")
-        rows = []
-        for index, episode in enumerate(episodes):
-            if not isinstance(episode, EpisodeResult):
-                raise StoreValueError(
-                    f"episode {index} must be an EpisodeResult, got {type(episode).__name__}"
-                )
-            where = f"episode {index}"
-            optimal = episode.optimal_distance_m
-            if optimal is not None:
-                optimal = _as_finite(optimal, f"{where}: optimal_distance_m")
-                if optimal < 0:
-                    raise StoreValueError(f"{where}: optimal_distance_m must be >= 0, got {optimal}")
-            path = _as_finite(episode.path_length_m, f"{where}: path_length_m")
-            if path < 0:
-                raise StoreValueError(f"{where}: path_length_m must be >= 0, got {path}")
-            rows.append(
-                {
-                    "index": index,
-                    "seed": _as_int(episode.seed, f"{where}: seed", minimum=None),
-                    "outcome": _check_choice(episode.outcome, OUTCOMES, f"{where}: outcome"),
-                    "episode_return": _as_finite(episode.episode_return, f"{where}: episode_return"),
-                    "steps": _as_int(episode.steps, f"{where}: steps"),
-                    "path_length_m": path,
-                    "optimal_distance_m": optimal,
-                }
-            )
-        return rows
 
-    def list_evaluations(self, ref: RunRef) -> list[Evaluation]:
-        """A run's evaluations by step (then by order of storing)."""
+def add_evaluation(
+    session: Session, run_id: int, columns: Mapping[str, Any], episodes: Sequence[Mapping[str, Any]]
+) -> Evaluation:
+    """Insert an evaluation of run ``run_id`` and its episode rows from :func:`new_evaluation`;
+    its checkpoint, if any, must be one of the run's."""
+    checkpoint_id = columns["checkpoint_id"]
+    if checkpoint_id is not None:
+        owner = session.scalar(select(models.Checkpoint.run_id).where(models.Checkpoint.id == checkpoint_id))
+        if owner != run_id:
+            raise CheckpointNotFoundError(f"run {run_id} has no checkpoint {checkpoint_id}")
+    row = models.Evaluation(run_id=run_id, created_at=_now(), navrl_version=__version__, **columns)
+    session.add(row)
+    session.flush()
+    session.execute(
+        insert(models.EvaluationEpisode.__table__),
+        [{"evaluation_id": row.id, **episode} for episode in episodes],
+    )
+    return _evaluation_dc(row)
 
-        def work(session: Session) -> list[Evaluation]:
-            run_id = self._run_row(session, ref).id
-            query = (
-                select(models.Evaluation)
-                .where(models.Evaluation.run_id == run_id)
-                .order_by(models.Evaluation.step, models.Evaluation.id)
-            )
-            return [_evaluation_dc(row) for row in session.scalars(query)]
 
-        return self._read(work)
+def list_evaluations(session: Session, run_id: int) -> list[Evaluation]:
+    """A run's evaluations by step (then by order of storing)."""
+    query = (
+        select(models.Evaluation)
+        .where(models.Evaluation.run_id == run_id)
+        .order_by(models.Evaluation.step, models.Evaluation.id)
+    )
+    return [_evaluation_dc(row) for row in session.scalars(query)]
 
-    def episodes(self, evaluation: Evaluation | int) -> list[EpisodeResult]:
-        """The per-episode rows of an evaluation, in episode order."""
-        evaluation_id = evaluation.id if isinstance(evaluation, Evaluation) else evaluation
 
-        def work(session: Session) -> list[EpisodeResult]:
-            if session.get(models.Evaluation, evaluation_id) is None:
-                raise EvaluationNotFoundError(
-                    f"no evaluation {evaluation_id} in store {display_url(self.url)}"
-                )
-            episode = models.EvaluationEpisode
-            query = select(episode).where(episode.evaluation_id == evaluation_id).order_by(episode.index)
-            return [
-                EpisodeResult(
-                    seed=row.seed,
-                    outcome=row.outcome,  # type: ignore[arg-type]  # the CHECK constraint keeps it an Outcome
-                    episode_return=row.episode_return,
-                    steps=row.steps,
-                    path_length_m=row.path_length_m,
-                    optimal_distance_m=row.optimal_distance_m,
-                )
-                for row in session.scalars(query)
-            ]
-
-        return self._read(work)
+def episodes(session: Session, evaluation_id: int, *, url: str) -> list[EpisodeResult]:
+    """The per-episode rows of an evaluation in store ``url``, in episode order
+    (EvaluationNotFoundError names a missing one)."""
+    if session.get(models.Evaluation, evaluation_id) is None:
+        raise EvaluationNotFoundError(f"no evaluation {evaluation_id} in store {display_url(url)}")
+    episode = models.EvaluationEpisode
+    query = select(episode).where(episode.evaluation_id == evaluation_id).order_by(episode.index)
+    return [
+        EpisodeResult(
+            seed=row.seed,
+            outcome=row.outcome,  # type: ignore[arg-type]  # the CHECK constraint keeps it an Outcome
+            episode_return=row.episode_return,
+            steps=row.steps,
+            path_length_m=row.path_length_m,
+            optimal_distance_m=row.optimal_distance_m,
+        )
+        for row in session.scalars(query)
+    ]

@@ -24,7 +24,7 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.exc import DBAPIError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
-from navrl.store import checkpoints, metrics, models, runs
+from navrl.store import checkpoints, evaluations, metrics, models, runs
 from navrl.store.checkpoints import _checkpoint_id
 from navrl.store.engine import _WRITE, _create_engine, _is_transient, _open_error, _translate
 from navrl.store.errors import (
@@ -35,7 +35,6 @@ from navrl.store.errors import (
     StoreError,
     StoreValueError,
 )
-from navrl.store.evaluations import EvaluationStore
 from navrl.store.metrics import MetricLogger
 from navrl.store.models import BLOB_PARTS, RUN_STATUSES
 from navrl.store.records import (
@@ -43,6 +42,8 @@ from navrl.store.records import (
     Checkpoint,
     CheckpointKind,
     CheckpointRef,
+    EpisodeResult,
+    Evaluation,
     MetricSeries,
     Run,
     RunRef,
@@ -59,7 +60,7 @@ from navrl.store.values import _as_int, _check_choice
 T = TypeVar("T")
 
 
-class Store(EvaluationStore):
+class Store:
     """A navrl run store. Open with :meth:`Store.open`; use as a context manager or :meth:`close`.
 
     Its methods are grouped by what they store: runs, metrics, checkpoints and evaluations;
@@ -484,3 +485,54 @@ class Store(EvaluationStore):
         checkpoint_id = _checkpoint_id(checkpoint)
         row, stored = self._read(lambda s: checkpoints.stored_part(s, checkpoint_id, part))
         return checkpoints.verified_part(checkpoint_id, part, row, stored, url=self.url)
+
+    # -- evaluations ----------------------------------------------------------------------
+
+    def add_evaluation(
+        self,
+        ref: RunRef,
+        *,
+        step: int,
+        world: str,
+        eval_seed: int,
+        deterministic: bool,
+        episodes: Sequence[EpisodeResult],
+        success_rate: float,
+        collision_rate: float,
+        timeout_rate: float,
+        mean_return: float,
+        mean_steps: float,
+        mean_path_length_m: float,
+        spl: float,
+        checkpoint: CheckpointRef | None = None,
+    ) -> Evaluation:
+        """Store an evaluation of a run's policy at training ``step`` with its per-episode rows.
+
+        The summary is computed by the evaluator; the store checks that the outcome rates
+        agree with the episodes' outcomes and that every figure is finite.
+        """
+        columns, rows = evaluations.new_evaluation(
+            episodes,
+            {"success_rate": success_rate, "collision_rate": collision_rate, "timeout_rate": timeout_rate},
+            {
+                "mean_return": mean_return,
+                "mean_steps": mean_steps,
+                "mean_path_length_m": mean_path_length_m,
+                "spl": spl,
+            },
+            step=step,
+            world=world,
+            eval_seed=eval_seed,
+            deterministic=deterministic,
+            checkpoint=checkpoint,
+        )
+        return self._write(lambda s: evaluations.add_evaluation(s, self._run_row(s, ref).id, columns, rows))
+
+    def list_evaluations(self, ref: RunRef) -> list[Evaluation]:
+        """A run's evaluations by step (then by order of storing)."""
+        return self._read(lambda s: evaluations.list_evaluations(s, self._run_row(s, ref).id))
+
+    def episodes(self, evaluation: Evaluation | int) -> list[EpisodeResult]:
+        """The per-episode rows of an evaluation, in episode order."""
+        evaluation_id = evaluation.id if isinstance(evaluation, Evaluation) else evaluation
+        return self._read(lambda s: evaluations.episodes(s, evaluation_id, url=self.url))
