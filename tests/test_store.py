@@ -43,7 +43,7 @@ from navrl.store import (
     upgrade,
 )
 from navrl.store import schema as schema_module
-from navrl.store import store as store_module
+from navrl.store import transactions as transactions_module
 
 HERE = Path(__file__).resolve()
 
@@ -676,7 +676,7 @@ def test_a_locked_store_is_retried_with_backoff_then_refused(db_path, monkeypatc
     blocker.execute("BEGIN IMMEDIATE")  # another process holding the write lock
     store = Store.open(str(db_path), busy_timeout_s=0, max_attempts=3, backoff_s=0.1, max_backoff_s=0.15)
     waits: list[float] = []
-    monkeypatch.setattr(store_module.time, "sleep", waits.append)
+    monkeypatch.setattr(transactions_module.time, "sleep", waits.append)
     with pytest.raises(StoreBusyError, match="gave up after 3 tries"):
         new_run(store)
     assert len(waits) == 2 and 0.05 <= waits[0] <= 0.15 and waits[1] <= 0.15 * 1.5
@@ -688,7 +688,7 @@ def test_a_locked_store_is_retried_with_backoff_then_refused(db_path, monkeypatc
 
     waits.clear()
     assert blocker.in_transaction  # still holding the lock
-    monkeypatch.setattr(store_module.time, "sleep", release_then_wait)
+    monkeypatch.setattr(transactions_module.time, "sleep", release_then_wait)
     run = new_run(store)  # the second try finds the lock free
     assert len(waits) == 1 and store.get_run(run.id) == run
     store.close()

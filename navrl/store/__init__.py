@@ -1,11 +1,13 @@
 """Persistence of runs, configs, checkpoints, metrics and evaluations (knows nothing of pybullet).
 
-Modules: ``store`` (the :class:`Store`: engine and transactions) with its methods by entity
-in ``runs``, ``metrics`` (and MetricLogger), ``checkpoints`` and ``evaluations``; ``records`` (the frozen
-records it returns), ``errors``, ``urls`` (where the store is; the one SQLite URL parser),
-``engine`` (connections and error translation), ``schema`` (Alembic versions), ``lease``
+Modules: ``store`` (the :class:`Store` facade: each method checks its arguments, then runs
+one repository function in one transaction); the repositories, one per entity — ``runs``,
+``metrics`` (and MetricLogger), ``checkpoints``, ``evaluations`` — functions of a SQLAlchemy
+session that return the frozen records of ``records``; ``transactions`` (opening a store,
+sessions, retries with backoff), ``engine`` (connections and error translation), ``urls``
+(where the store is; the one SQLite URL parser), ``schema`` (Alembic versions), ``lease``
 (who owns a running run), ``values`` (argument checks, JSON with non-finite floats),
-``models`` (the ORM tables) and ``migrations/``.
+``errors``, ``models`` (the ORM tables) and ``migrations/``.
 
 ``Store.open(url)`` opens a store; :func:`resolve_store_url` turns ``--store`` /
 ``$NAVRL_STORE`` / the default ``./navrl.db`` into a URL; :func:`upgrade` and

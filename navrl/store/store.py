@@ -1,9 +1,13 @@
-"""The run store: runs, configs, checkpoints, metrics and evaluations in one SQL database.
+"""The run store's facade: :class:`Store`, through which navrl keeps runs, configs,
+checkpoints, metrics and evaluations in one SQL database.
 
 Open it by URL (``Store.open("sqlite:///navrl.db")``, any SQLAlchemy URL, or a file path);
 every method runs in one short transaction and returns frozen dataclasses, never ORM rows.
-Writes begin with ``BEGIN IMMEDIATE`` on SQLite and are retried with bounded backoff while
-another process holds the write lock. Database errors come out as :class:`StoreError`.
+A method checks its arguments before that transaction begins (a bad value does not wait
+for a lock), then runs one function of a repository module — ``runs``, ``metrics``,
+``checkpoints`` or ``evaluations`` — in it (``transactions``: writes begin with
+``BEGIN IMMEDIATE`` on SQLite and are retried with bounded backoff while another process
+holds the write lock). Database errors come out as :class:`StoreError`.
 
 The schema is versioned with Alembic (``migrations/``). An empty database is given the
 current schema on first use; a store of another version is refused with an error that
@@ -14,25 +18,19 @@ from __future__ import annotations
 
 import random
 import secrets
-import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from contextlib import contextmanager, suppress
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from contextlib import AbstractContextManager
 from typing import Any, Self, TypeVar
 
 import sqlalchemy as sa
 from sqlalchemy.engine import Engine
-from sqlalchemy.exc import DBAPIError, SQLAlchemyError
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.orm import Session
 
 from navrl.store import checkpoints, evaluations, metrics, models, runs
 from navrl.store.checkpoints import _checkpoint_id
-from navrl.store.engine import _WRITE, _create_engine, _is_transient, _open_error, _translate
 from navrl.store.errors import (
     CheckpointNotFoundError,
-    SchemaVersionError,
-    StoreBusyError,
     StoreConflictError,
-    StoreError,
     StoreValueError,
 )
 from navrl.store.metrics import MetricLogger
@@ -49,11 +47,8 @@ from navrl.store.records import (
     RunRef,
     RunStatus,
 )
-from navrl.store.schema import (
-    SCHEMA_REVISION,
-    _migrate,
-    _schema_status,
-)
+from navrl.store.schema import SCHEMA_REVISION
+from navrl.store.transactions import Transactions, open_engine
 from navrl.store.urls import display_url, resolve_store_url
 from navrl.store.values import _as_int, _check_choice
 
@@ -63,8 +58,8 @@ T = TypeVar("T")
 class Store:
     """A navrl run store. Open with :meth:`Store.open`; use as a context manager or :meth:`close`.
 
-    Its methods are grouped by what they store: runs, metrics, checkpoints and evaluations;
-    this class holds the engine and the transactions they all go through."""
+    Its methods, grouped by what they store (runs, metrics, checkpoints, evaluations), each
+    run one function of that entity's repository module in one transaction."""
 
     def __init__(
         self, engine: Engine, url: str, *, max_attempts: int, backoff_s: float, max_backoff_s: float
@@ -72,17 +67,18 @@ class Store:
         """Use :meth:`Store.open`."""
         self.engine = engine
         self.url = url
-        self._max_attempts = max_attempts
-        self._backoff_s = backoff_s
-        self._max_backoff_s = max_backoff_s
         self._raw_inserts: dict[str, str | None] = {}  # table name -> INSERT, see _raw_insert_sql
-        self._read_sessions = sessionmaker(engine, expire_on_commit=False)
-        self._write_sessions = sessionmaker(
-            engine.execution_options(**{_WRITE: True}), expire_on_commit=False
-        )
         # A private generator for backoff jitter and run names: the global `random` belongs to
         # the trainer, whose seeded stream must not move when the store writes.
         self._rng = random.Random(secrets.randbits(64))
+        self._transactions = Transactions(
+            engine,
+            url,
+            max_attempts=max_attempts,
+            backoff_s=backoff_s,
+            max_backoff_s=max_backoff_s,
+            rng=self._rng,
+        )
 
     @classmethod
     def open(
@@ -105,39 +101,15 @@ class Store:
         url = resolve_store_url(url)
         if max_attempts < 1 or busy_timeout_s < 0 or backoff_s < 0 or max_backoff_s < backoff_s:
             raise StoreValueError("store retry settings must be non-negative with at least one attempt")
-        delay = backoff_s
-        jitter = random.Random(secrets.randbits(64))  # not the global generator (see Store._rng)
-        for attempt in range(1, max_attempts + 1):
-            engine = _create_engine(url, busy_timeout_s=busy_timeout_s)
-            try:
-                with engine.connect() as connection:
-                    status = _schema_status(connection, url)
-                if status.state == "empty" and create:
-                    # Creating tables rebuilds none, so this engine's foreign keys do not matter
-                    # here; and an in-memory database exists only on this engine's connection.
-                    _, status = _migrate(engine, url)
-                if status.state != "current":
-                    raise SchemaVersionError(f"cannot use store {status.describe()}")
-            except DBAPIError as exc:
-                engine.dispose()
-                # Processes opening a brand-new file at once race for the lock that switches it
-                # to WAL mode and creates the schema; SQLite reports the loser busy without
-                # waiting. Measured: 8 processes, one failed under load. Try again.
-                if attempt < max_attempts and _is_transient(exc):
-                    time.sleep(delay * (0.5 + jitter.random()))
-                    delay = min(2 * delay, max_backoff_s)
-                    continue
-                raise _open_error(exc, url) from None
-            except SQLAlchemyError as exc:
-                engine.dispose()
-                raise _open_error(exc, url) from None
-            except BaseException:
-                engine.dispose()
-                raise
-            return cls(
-                engine, url, max_attempts=max_attempts, backoff_s=backoff_s, max_backoff_s=max_backoff_s
-            )
-        raise AssertionError("unreachable")  # the loop returns or raises
+        engine = open_engine(
+            url,
+            create=create,
+            busy_timeout_s=busy_timeout_s,
+            max_attempts=max_attempts,
+            backoff_s=backoff_s,
+            max_backoff_s=max_backoff_s,
+        )
+        return cls(engine, url, max_attempts=max_attempts, backoff_s=backoff_s, max_backoff_s=max_backoff_s)
 
     def close(self) -> None:
         """Release the store's connections (safe to call twice)."""
@@ -158,52 +130,23 @@ class Store:
 
     # -- transactions ---------------------------------------------------------------------
 
-    @contextmanager
-    def session(self, *, write: bool = False) -> Iterator[Session]:
+    def session(self, *, write: bool = False) -> AbstractContextManager[Session]:
         """One unit of work: commits on success, rolls back on any error.
 
         Database errors leave as :class:`StoreError` (:class:`StoreBusyError` when a lock
         was in the way). ``write`` starts the transaction with the write lock on SQLite.
         """
-        session = (self._write_sessions if write else self._read_sessions)()
-        try:
-            yield session
-            session.commit()
-        except BaseException as exc:
-            with suppress(SQLAlchemyError):  # the error that got us here is the one to report
-                session.rollback()
-            if isinstance(exc, SQLAlchemyError):
-                raise _translate(exc, self.url) from exc
-            raise
-        finally:
-            session.close()
-
-    def _transact(self, work: Callable[[Session], T], *, write: bool) -> T:
-        """Run ``work`` in one transaction, again from the start while a lock is in the way."""
-        delay = self._backoff_s
-        for attempt in range(1, self._max_attempts + 1):
-            try:
-                with self.session(write=write) as session:
-                    return work(session)
-            except StoreBusyError as exc:
-                if attempt == self._max_attempts:
-                    raise StoreBusyError(
-                        f"{exc}; gave up after {attempt} tries. Another process is holding the store's "
-                        "write lock: let it finish and try again, or open the store with a longer "
-                        "busy_timeout_s"
-                    ) from exc
-            time.sleep(delay * (0.5 + self._rng.random()))  # jitter: waiting writers do not retry in step
-            delay = min(2 * delay, self._max_backoff_s)
-        raise AssertionError("unreachable")  # the loop returns or raises
+        return self._transactions.session(write=write)
 
     def _read(self, work: Callable[[Session], T]) -> T:
-        return self._transact(work, write=False)
+        return self._transactions.run(work, write=False)
 
     def _write(self, work: Callable[[Session], T]) -> T:
-        return self._transact(work, write=True)
+        return self._transactions.run(work, write=True)
 
-    def _run_row(self, session: Session, ref: RunRef, *, lock: bool = False) -> models.Run:
-        return runs.run_row(session, ref, url=self.url, lock=lock)
+    def _run_id_in(self, session: Session, ref: RunRef) -> int:
+        """The id of the run ``ref`` names, found in ``session`` (RunNotFoundError if none)."""
+        return runs.run_row(session, ref, url=self.url).id
 
     def _run_id(self, ref: RunRef) -> int:
         """The id of ``ref`` without a query when it is an id or a Run (hot paths)."""
@@ -282,24 +225,7 @@ class Store:
         """Raise StoreError now if this store cannot be written (a read-only file or role), so
         that a long computation is not thrown away at the end: rewrites ``ref``'s row with
         itself in a transaction that is rolled back."""
-        run_id = self._run_id(ref)
-        try:
-            with (
-                self.engine.execution_options(**{_WRITE: True}).connect() as connection,
-                connection.begin() as transaction,
-            ):
-                connection.execute(
-                    sa.update(models.Run).where(models.Run.id == run_id).values(notes=models.Run.notes)
-                )
-                transaction.rollback()
-        except SQLAlchemyError as exc:
-            if isinstance(exc, DBAPIError) and _is_transient(exc):
-                return  # locked by a writer: writable, only busy (the write later waits its turn)
-            reason = str(exc.orig).strip() if isinstance(exc, DBAPIError) else str(exc)
-            raise StoreError(
-                f"store {display_url(self.url)} cannot be written ({reason}); nothing was done: "
-                "give a store this user may write"
-            ) from None
+        self._transactions.check_writable(self._run_id(ref))
 
     def heartbeat(self, ref: RunRef) -> Run:
         """Renew this process's lease on a `running` run. Raises :class:`RunOwnedError` when
@@ -371,7 +297,7 @@ class Store:
 
     def metric_keys(self, ref: RunRef) -> list[str]:
         """The metric keys a run has, sorted."""
-        return self._read(lambda s: metrics.metric_keys(s, self._run_row(s, ref).id))
+        return self._read(lambda s: metrics.metric_keys(s, self._run_id_in(s, ref)))
 
     def metric_history(
         self, ref: RunRef, key: str, *, min_step: int | None = None, max_step: int | None = None
@@ -379,13 +305,13 @@ class Store:
         """One metric of a run in step order, optionally only steps in [min_step, max_step]."""
         return self._read(
             lambda s: metrics.metric_history(
-                s, self._run_row(s, ref).id, key, min_step=min_step, max_step=max_step
+                s, self._run_id_in(s, ref), key, min_step=min_step, max_step=max_step
             )
         )
 
     def last_metrics(self, ref: RunRef) -> dict[str, tuple[int, float]]:
         """Each metric key of a run → (its last step, its value there)."""
-        return self._read(lambda s: metrics.last_metrics(s, self._run_row(s, ref).id))
+        return self._read(lambda s: metrics.last_metrics(s, self._run_id_in(s, ref)))
 
     # -- checkpoints ----------------------------------------------------------------------
 
@@ -418,7 +344,7 @@ class Store:
         )
         return self._write(
             lambda s: checkpoints.save_checkpoint(
-                s, self._run_row(s, ref).id, columns, blobs, keep_periodic=keep
+                s, self._run_id_in(s, ref), columns, blobs, keep_periodic=keep
             )
         )
 
@@ -429,21 +355,21 @@ class Store:
         'final' checkpoints are never pruned. Returns how many states were dropped.
         """
         keep = _as_int(keep, "keep")
-        return self._write(lambda s: checkpoints.prune(s, self._run_row(s, ref).id, keep))
+        return self._write(lambda s: checkpoints.prune(s, self._run_id_in(s, ref), keep))
 
     def list_checkpoints(self, ref: RunRef) -> list[Checkpoint]:
         """A run's checkpoints by step (then by save order)."""
-        return self._read(lambda s: checkpoints.list_checkpoints(s, self._run_row(s, ref).id))
+        return self._read(lambda s: checkpoints.list_checkpoints(s, self._run_id_in(s, ref)))
 
     def latest_checkpoint(self, ref: RunRef, *, resumable: bool = True) -> Checkpoint | None:
         """A run's checkpoint with the highest step (one with a full state, when ``resumable``)."""
         return self._read(
-            lambda s: checkpoints.latest_checkpoint(s, self._run_row(s, ref).id, resumable=resumable)
+            lambda s: checkpoints.latest_checkpoint(s, self._run_id_in(s, ref), resumable=resumable)
         )
 
     def best_checkpoint(self, ref: RunRef) -> Checkpoint | None:
         """A run's newest 'best' checkpoint (the trainer saves one each time evaluation improves)."""
-        return self._read(lambda s: checkpoints.best_checkpoint(s, self._run_row(s, ref).id))
+        return self._read(lambda s: checkpoints.best_checkpoint(s, self._run_id_in(s, ref)))
 
     def find_checkpoint(self, ref: RunRef, which: str | int = "last") -> Checkpoint:
         """The checkpoint a user means by ``best``, ``last`` or a step number; raises if none."""
@@ -526,11 +452,11 @@ class Store:
             deterministic=deterministic,
             checkpoint=checkpoint,
         )
-        return self._write(lambda s: evaluations.add_evaluation(s, self._run_row(s, ref).id, columns, rows))
+        return self._write(lambda s: evaluations.add_evaluation(s, self._run_id_in(s, ref), columns, rows))
 
     def list_evaluations(self, ref: RunRef) -> list[Evaluation]:
         """A run's evaluations by step (then by order of storing)."""
-        return self._read(lambda s: evaluations.list_evaluations(s, self._run_row(s, ref).id))
+        return self._read(lambda s: evaluations.list_evaluations(s, self._run_id_in(s, ref)))
 
     def episodes(self, evaluation: Evaluation | int) -> list[EpisodeResult]:
         """The per-episode rows of an evaluation, in episode order."""

@@ -1,0 +1,156 @@
+"""Opening a store's engine and running units of work on it in transactions.
+
+:func:`open_engine` gives an engine on a database of the current schema (creating it in an
+empty one); :class:`Transactions` runs each unit of work in one transaction, again from the
+start while another process holds a lock. Writes begin with ``BEGIN IMMEDIATE`` on SQLite
+(see ``engine``); database errors come out as :class:`StoreError`.
+"""
+
+from __future__ import annotations
+
+import random
+import secrets
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, suppress
+from typing import TypeVar
+
+import sqlalchemy as sa
+from sqlalchemy.engine import Engine
+from sqlalchemy.exc import DBAPIError, SQLAlchemyError
+from sqlalchemy.orm import Session, sessionmaker
+
+from navrl.store import models
+from navrl.store.engine import _WRITE, _create_engine, _is_transient, _open_error, _translate
+from navrl.store.errors import SchemaVersionError, StoreBusyError, StoreError
+from navrl.store.schema import _migrate, _schema_status
+from navrl.store.urls import display_url
+
+T = TypeVar("T")
+
+
+def open_engine(
+    url: str,
+    *,
+    create: bool,
+    busy_timeout_s: float,
+    max_attempts: int,
+    backoff_s: float,
+    max_backoff_s: float,
+) -> Engine:
+    """An engine on the store at ``url`` (already resolved) that holds the current schema, given
+    to an empty database when ``create``; tried ``max_attempts`` times with backoff while
+    another process holds a lock (see :meth:`Store.open`)."""
+    delay = backoff_s
+    jitter = random.Random(secrets.randbits(64))  # not the global generator (see Store._rng)
+    for attempt in range(1, max_attempts + 1):
+        engine = _create_engine(url, busy_timeout_s=busy_timeout_s)
+        try:
+            with engine.connect() as connection:
+                status = _schema_status(connection, url)
+            if status.state == "empty" and create:
+                # Creating tables rebuilds none, so this engine's foreign keys do not matter
+                # here; and an in-memory database exists only on this engine's connection.
+                _, status = _migrate(engine, url)
+            if status.state != "current":
+                raise SchemaVersionError(f"cannot use store {status.describe()}")
+        except DBAPIError as exc:
+            engine.dispose()
+            # Processes opening a brand-new file at once race for the lock that switches it
+            # to WAL mode and creates the schema; SQLite reports the loser busy without
+            # waiting. Measured: 8 processes, one failed under load. Try again.
+            if attempt < max_attempts and _is_transient(exc):
+                time.sleep(delay * (0.5 + jitter.random()))
+                delay = min(2 * delay, max_backoff_s)
+                continue
+            raise _open_error(exc, url) from None
+        except SQLAlchemyError as exc:
+            engine.dispose()
+            raise _open_error(exc, url) from None
+        except BaseException:
+            engine.dispose()
+            raise
+        return engine
+    raise AssertionError("unreachable")  # the loop returns or raises
+
+
+class Transactions:
+    """The transactions of one store: read and write sessions, retried with bounded backoff;
+    and the check that it may be written."""
+
+    def __init__(
+        self,
+        engine: Engine,
+        url: str,
+        *,
+        max_attempts: int,
+        backoff_s: float,
+        max_backoff_s: float,
+        rng: random.Random,
+    ):
+        self.engine = engine
+        self.url = url
+        self._max_attempts = max_attempts
+        self._backoff_s = backoff_s
+        self._max_backoff_s = max_backoff_s
+        self._rng = rng  # for the jitter between tries
+        self._read_sessions = sessionmaker(engine, expire_on_commit=False)
+        self._write_sessions = sessionmaker(
+            engine.execution_options(**{_WRITE: True}), expire_on_commit=False
+        )
+
+    @contextmanager
+    def session(self, *, write: bool = False) -> Iterator[Session]:
+        """One unit of work: commits on success, rolls back on any error; database errors
+        leave as :class:`StoreError`. ``write`` takes the write lock at BEGIN on SQLite."""
+        session = (self._write_sessions if write else self._read_sessions)()
+        try:
+            yield session
+            session.commit()
+        except BaseException as exc:
+            with suppress(SQLAlchemyError):  # the error that got us here is the one to report
+                session.rollback()
+            if isinstance(exc, SQLAlchemyError):
+                raise _translate(exc, self.url) from exc
+            raise
+        finally:
+            session.close()
+
+    def run(self, work: Callable[[Session], T], *, write: bool) -> T:
+        """Run ``work`` in one transaction, again from the start while a lock is in the way."""
+        delay = self._backoff_s
+        for attempt in range(1, self._max_attempts + 1):
+            try:
+                with self.session(write=write) as session:
+                    return work(session)
+            except StoreBusyError as exc:
+                if attempt == self._max_attempts:
+                    raise StoreBusyError(
+                        f"{exc}; gave up after {attempt} tries. Another process is holding the store's "
+                        "write lock: let it finish and try again, or open the store with a longer "
+                        "busy_timeout_s"
+                    ) from exc
+            time.sleep(delay * (0.5 + self._rng.random()))  # jitter: waiting writers do not retry in step
+            delay = min(2 * delay, self._max_backoff_s)
+        raise AssertionError("unreachable")  # the loop returns or raises
+
+    def check_writable(self, run_id: int) -> None:
+        """Raise StoreError if the store cannot be written: rewrites run ``run_id``'s row with
+        itself in a write transaction that is rolled back (see :meth:`Store.check_writable`)."""
+        try:
+            with (
+                self.engine.execution_options(**{_WRITE: True}).connect() as connection,
+                connection.begin() as transaction,
+            ):
+                connection.execute(
+                    sa.update(models.Run).where(models.Run.id == run_id).values(notes=models.Run.notes)
+                )
+                transaction.rollback()
+        except SQLAlchemyError as exc:
+            if isinstance(exc, DBAPIError) and _is_transient(exc):
+                return  # locked by a writer: writable, only busy (the write later waits its turn)
+            reason = str(exc.orig).strip() if isinstance(exc, DBAPIError) else str(exc)
+            raise StoreError(
+                f"store {display_url(self.url)} cannot be written ({reason}); nothing was done: "
+                "give a store this user may write"
+            ) from None
