@@ -21,7 +21,8 @@ from navrl.store.lease import owned_elsewhere
 from navrl.store.urls import is_sqlite, sqlite_path
 
 if TYPE_CHECKING:  # the training modules import torch: only the functions that train load them
-    from navrl.train import StopFlag, Trainer, TrainResult
+    from navrl.stopping import StopFlag
+    from navrl.train import Trainer, TrainResult
 
 
 def open_store(url: str | None, *, create: bool = False) -> Store:
@@ -134,25 +135,24 @@ def start_training(store: Store, run: Run, *, resume: bool, steps: int | None = 
 
     previous = run.status
     run = store.update_status(run.id, "running")  # the lease; refused while another process owns it
+    trainer = None
     try:
         checkpoint = store.latest_checkpoint(run.id)
         trainer = Trainer(store, run)
-        try:
-            if checkpoint is None:
-                trainer.start_fresh()
-            else:
-                trainer.load(checkpoint)
-        except BaseException:
+        if checkpoint is None:
+            trainer.start_fresh()
+        else:
+            trainer.load(checkpoint)
+        if steps is not None:
+            run = store.update_run(run.id, steps_planned=steps)
+        # Forget what was recorded after the checkpoint (a crash may have flushed metrics past it).
+        trainer.run = store.rewind(run.id, 0 if checkpoint is None else checkpoint.step)
+    except BaseException:  # an error, or a KeyboardInterrupt before any signal handler is in place
+        if trainer is not None:
             trainer.close()
-            raise
-    except BaseException:
         # Give the run back as it was (a killed owner's run is what it is: interrupted).
         store.update_status(run.id, "interrupted" if previous == "running" else previous)
         raise
-    if steps is not None:
-        run = store.update_run(run.id, steps_planned=steps)
-    # Forget what was recorded after the checkpoint (a crash may have flushed metrics past it).
-    trainer.run = store.rewind(run.id, 0 if checkpoint is None else checkpoint.step)
     return trainer
 
 

@@ -11,10 +11,8 @@ process-wide generators. Only wall-clock metrics (``time/*``) differ between run
 from __future__ import annotations
 
 import math
-import signal
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -38,10 +36,8 @@ from navrl.learners.registry import algorithm
 from navrl.learners.state import global_rng_state, set_global_rng_state
 from navrl.sim.env import VecNavEnv
 from navrl.sim.robot import mirror_symmetry
+from navrl.stopping import StopFlag
 from navrl.store import LEASE_RENEW_S, Checkpoint, Run, Store
-
-INTERRUPTED_EXIT_CODE = 130
-"""Exit code of a run stopped by Ctrl-C or SIGTERM (128 + SIGINT), as shells expect."""
 
 
 def greedy_policy(learner: Learner) -> Callable[[np.ndarray], np.ndarray]:
@@ -163,40 +159,6 @@ class LoopState:
             episode_return_N=np.asarray(s["episode_return_N"], dtype=np.float64),
             episode_length_N=np.asarray(s["episode_length_N"], dtype=np.int64),
         )
-
-
-# -- stopping -----------------------------------------------------------------------------
-
-
-class StopFlag:
-    """Set by SIGINT / SIGTERM while training: the loop checkpoints and stops at the next step."""
-
-    def __init__(self) -> None:
-        self.signal: int | None = None
-
-    def __bool__(self) -> bool:
-        return self.signal is not None
-
-
-@contextmanager
-def stop_on_signals() -> Iterator[StopFlag]:
-    """While inside, Ctrl-C, SIGTERM and SIGHUP (the terminal closed) request a clean stop
-    instead of killing the process.
-
-    A second Ctrl-C while the checkpoint is being written is ignored: the checkpoint is
-    one transaction, and the run is never left half-saved.
-    """
-    flag = StopFlag()
-
-    def handler(signum: int, _frame: Any) -> None:
-        flag.signal = signum
-
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
-    try:
-        yield flag
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
 
 
 # -- progress ------------------------------------------------------------------------------

@@ -384,3 +384,31 @@ def test_a_run_from_a_world_file_works_from_another_folder(tmp_path: Path, fast:
     assert json.loads(out)["world"] == "lab"
     with Store.open(db) as st:
         assert st.get_run(1).world == str(tmp_path / "lab" / "lab.toml")
+
+
+@pytest.mark.parametrize("stage", ["load", "rewind"])
+def test_an_interrupt_while_a_run_is_claimed_gives_the_run_back(
+    tmp_path: Path, fast: Path, monkeypatch, stage: str
+) -> None:
+    """A Ctrl-C that lands between the claim and the training loop (before any signal handler
+    is in place, as for a Python caller) leaves the run as it was, not `running`."""
+    from navrl.runs import start_training
+    from navrl.train import Trainer
+
+    db = store_at(tmp_path)
+    code, out = cli("create", "--config", str(fast), "--steps", "1000", "--store", db)
+    assert code == 0, out
+
+    def interrupt(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    target = (Trainer, "start_fresh") if stage == "load" else (Store, "rewind")
+    monkeypatch.setattr(*target, interrupt)
+    with Store.open(db) as st, pytest.raises(KeyboardInterrupt):
+        start_training(st, st.get_run(1), resume=False)
+    monkeypatch.undo()
+    with Store.open(db) as st:
+        run = st.get_run(1)
+        assert run.status == "created" and run.steps_done == 0
+    code, out = cli("train", "1", "--store", db)  # and it trains as if nothing happened
+    assert code == 0, out

@@ -75,15 +75,16 @@ def create(
 def _train_run(st, run, *, resume: bool, as_json: bool, steps: int | None = None) -> None:
     """Train ``run`` with a progress bar; exit 130 when interrupted."""
     from navrl.runs import start_training, train
+    from navrl.stopping import INTERRUPTED_EXIT_CODE, stop_on_signals
 
-    trainer = start_training(st, run, resume=resume, steps=steps)  # refusals come before torch loads
-    from navrl.train import INTERRUPTED_EXIT_CODE, stop_on_signals
-
-    run = trainer.run
-    _announce(run, as_json)
-    bar, trainer.on_progress = training_progress(run, trainer.loop.step, quiet=as_json)
-    with bar, stop_on_signals() as stop:
-        result = train(trainer, stop)
+    # From the claim on, Ctrl-C only sets the flag: the loop then stops at once, the run interrupted.
+    with stop_on_signals() as stop:
+        trainer = start_training(st, run, resume=resume, steps=steps)  # refusals come before torch loads
+        run = trainer.run
+        _announce(run, as_json)
+        bar, trainer.on_progress = training_progress(run, trainer.loop.step, quiet=as_json)
+        with bar:
+            result = train(trainer, stop)
     if result.status == "interrupted":
         err_console.print(
             f"interrupted at {result.step:,} steps; checkpoint saved. Continue with: navrl resume {run.id}",
