@@ -31,8 +31,10 @@ from navrl.learners.replay import (
     NStepAdder,
     PrioritizedReplayBuffer,
     ReplayBuffer,
-    Transitions,
+    draw_batch,
+    env_transitions,
     make_replay,
+    rounds_due,
 )
 from navrl.learners.state import check_state, cloned, numpy_generator_state, set_numpy_generator_state
 
@@ -199,27 +201,20 @@ class DQN:
         truncated: np.ndarray,
     ) -> None:
         """Record one step of N envs; ``next_obs`` is the final observation where an episode ended."""
-        n = len(np.atleast_1d(reward))
-        t = Transitions(
-            obs=np.asarray(obs, np.float32).reshape(n, self.obs_size),
-            action=np.asarray(action, np.int64).reshape(n),
-            reward=np.asarray(reward, np.float32).reshape(n),
-            next_obs=np.asarray(next_obs, np.float32).reshape(n, self.obs_size),
-            terminated=np.asarray(terminated, np.bool_).reshape(n),
-            truncated=np.asarray(truncated, np.bool_).reshape(n),
-            discount=np.zeros(n, np.float32),
-        )
+        t = env_transitions(
+            obs, action, reward, next_obs, terminated, truncated,
+            obs_size=self.obs_size, action_shape=(), action_dtype=np.int64,
+        )  # fmt: skip
         self.buffer.add(self.adder.push(t))
-        self.step += n
+        self.step += len(t.reward)
 
     @flush_denormal()
     def update(self) -> dict[str, float]:
         """Run the training rounds now due; their mean diagnostics, or {} if none ran."""
         cfg = self.config
-        # Round k (k = 1, 2, ...) is due once learning_starts + k * train_freq env steps are observed.
-        rounds_due = max(0, (self.step - cfg.learning_starts) // cfg.train_freq)
-        n_steps = (rounds_due - self.rounds) * cfg.gradient_steps
-        self.rounds = rounds_due
+        due = rounds_due(self.step, learning_starts=cfg.learning_starts, train_freq=cfg.train_freq)
+        n_steps = (due - self.rounds) * cfg.gradient_steps
+        self.rounds = due
         if n_steps <= 0 or len(self.buffer) == 0:
             return {}
         latest = None
@@ -230,13 +225,9 @@ class DQN:
         diagnostics = []
         for _ in range(n_steps):
             if latest is not None:
-                batch = latest
-            elif isinstance(self.buffer, PrioritizedReplayBuffer):
-                batch = self.buffer.sample(cfg.batch_size, self.rng, beta=beta)
+                batch = latest if self.mirror is None else self.mirror(latest, self.rng)
             else:
-                batch = self.buffer.sample(cfg.batch_size, self.rng)
-            if self.mirror is not None:
-                batch = self.mirror(batch, self.rng)
+                batch = draw_batch(self.buffer, cfg.batch_size, self.rng, beta=beta, mirror=self.mirror)
             diagnostics.append(self._learn(batch))
         loss, q_mean, q_max, td_abs = summarize(diagnostics)
         out = {

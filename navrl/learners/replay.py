@@ -11,6 +11,7 @@ bootstraps from ``next_obs``, a terminal state does not.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -323,6 +324,54 @@ def make_replay(
             alpha=per.alpha, epsilon=per.epsilon, action_dtype=action_dtype, **shape
         )
     return ReplayBuffer(action_dtype=action_dtype, **shape)
+
+
+def env_transitions(
+    obs: np.ndarray,
+    action: np.ndarray,
+    reward: np.ndarray,
+    next_obs: np.ndarray,
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+    *,
+    obs_size: int,
+    action_shape: tuple[int, ...],
+    action_dtype: Any,
+) -> Transitions:
+    """One step of N envs as single-step transitions (the NStepAdder sums them into n-step ones)."""
+    n = len(np.atleast_1d(reward))
+    return Transitions(
+        obs=np.asarray(obs, np.float32).reshape(n, obs_size),
+        action=np.asarray(action, action_dtype).reshape(n, *action_shape),
+        reward=np.asarray(reward, np.float32).reshape(n),
+        next_obs=np.asarray(next_obs, np.float32).reshape(n, obs_size),
+        terminated=np.asarray(terminated, np.bool_).reshape(n),
+        truncated=np.asarray(truncated, np.bool_).reshape(n),
+        discount=np.zeros(n, np.float32),
+    )
+
+
+def rounds_due(step: int, *, learning_starts: int, train_freq: int) -> int:
+    """Training rounds due after ``step`` env transitions: round k (k = 1, 2, ...) is due once
+    learning_starts + k * train_freq transitions are observed."""
+    return max(0, (step - learning_starts) // train_freq)
+
+
+def draw_batch(
+    buffer: ReplayBuffer,
+    batch_size: int,
+    rng: np.random.Generator,
+    *,
+    beta: float,
+    mirror: Callable[[Batch, np.random.Generator], Batch] | None,
+) -> Batch:
+    """A training batch: prioritized (importance weights at ``beta``) or uniform, as the buffer
+    is, then left-right mirrored in part when the learner has a mirror."""
+    if isinstance(buffer, PrioritizedReplayBuffer):
+        batch = buffer.sample(batch_size, rng, beta=beta)
+    else:
+        batch = buffer.sample(batch_size, rng)
+    return batch if mirror is None else mirror(batch, rng)
 
 
 def replay_bytes(config: Any, *, obs_size: int, action_shape: tuple[int, ...], action_dtype: Any) -> int:

@@ -31,8 +31,10 @@ from navrl.learners.replay import (
     NStepAdder,
     PrioritizedReplayBuffer,
     ReplayBuffer,
-    Transitions,
+    draw_batch,
+    env_transitions,
     make_replay,
+    rounds_due,
 )
 from navrl.learners.state import check_state, cloned, numpy_generator_state, set_numpy_generator_state
 
@@ -221,38 +223,26 @@ class TD3:
         truncated: np.ndarray,
     ) -> None:
         """Record one step of N envs (env actions); ``next_obs`` is the final obs where an episode ended."""
-        n = len(np.atleast_1d(reward))
-        t = Transitions(
-            obs=np.asarray(obs, np.float32).reshape(n, self.obs_size),
-            action=self.from_env_action(np.asarray(action).reshape(n, self.action_size)),
-            reward=np.asarray(reward, np.float32).reshape(n),
-            next_obs=np.asarray(next_obs, np.float32).reshape(n, self.obs_size),
-            terminated=np.asarray(terminated, np.bool_).reshape(n),
-            truncated=np.asarray(truncated, np.bool_).reshape(n),
-            discount=np.zeros(n, np.float32),
-        )
-        self.buffer.add(self.adder.push(t))
-        self.step += n
+        t = env_transitions(
+            obs, action, reward, next_obs, terminated, truncated,
+            obs_size=self.obs_size, action_shape=(self.action_size,), action_dtype=np.float32,
+        )  # fmt: skip
+        self.buffer.add(self.adder.push(t._replace(action=self.from_env_action(t.action))))
+        self.step += len(t.reward)
 
     @flush_denormal()
     def update(self) -> dict[str, float]:
         """Run the training rounds now due; their mean diagnostics, or {} if none ran."""
         cfg = self.config
-        # Round k (k = 1, 2, ...) is due once learning_starts + k * train_freq env steps are observed.
-        rounds_due = max(0, (self.step - cfg.learning_starts) // cfg.train_freq)
-        n_steps = (rounds_due - self.rounds) * cfg.gradient_steps
-        self.rounds = rounds_due
+        due = rounds_due(self.step, learning_starts=cfg.learning_starts, train_freq=cfg.train_freq)
+        n_steps = (due - self.rounds) * cfg.gradient_steps
+        self.rounds = due
         if n_steps <= 0 or len(self.buffer) == 0:
             return {}
         beta = cfg.replay.prioritized.beta(self.step)
         critic_diagnostics, actor_losses = [], []
         for _ in range(n_steps):
-            if isinstance(self.buffer, PrioritizedReplayBuffer):
-                batch = self.buffer.sample(cfg.batch_size, self.rng, beta=beta)
-            else:
-                batch = self.buffer.sample(cfg.batch_size, self.rng)
-            if self.mirror is not None:
-                batch = self.mirror(batch, self.rng)
+            batch = draw_batch(self.buffer, cfg.batch_size, self.rng, beta=beta, mirror=self.mirror)
             diagnostics, actor_loss = self._learn(batch)
             critic_diagnostics.append(diagnostics)
             if actor_loss is not None:
