@@ -476,6 +476,88 @@ class SimConfig:
 
 
 # ---------------------------------------------------------------------------------------
+# The cart-pole swing-up
+# ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CartPoleConfig:
+    """The cart-pole plant: a cart on a frictionless rail, a uniform rod on an unactuated hinge.
+
+    The simulation (pybullet) and the model the optimal controllers plan with are both built
+    from these numbers. θ = 0 is upright, θ = π hanging down; θ grows as the pole tips toward +x."""
+
+    cart_mass_kg: float = 0.5
+    """Mass of the cart (kg)."""
+    pole_mass_kg: float = 0.5
+    """Mass of the pole, a uniform rod (kg)."""
+    pole_length_m: float = 0.6
+    """Length of the pole from the hinge to its tip (m); its centre of mass is half way."""
+    gravity_mps2: float = 9.81
+    """Gravitational acceleration (m/s²)."""
+    force_max_n: float = 10.0
+    """Largest horizontal force on the cart, either way (N)."""
+    dt_s: float = 0.02
+    """Control period: the force is held for this long (s)."""
+    substeps: int = 4
+    """Physics steps per control period (the simulation's time step is dt_s / substeps)."""
+
+    def __post_init__(self) -> None:
+        for name in ("cart_mass_kg", "pole_mass_kg", "pole_length_m", "gravity_mps2", "force_max_n", "dt_s"):
+            value = getattr(self, name)
+            require(value > 0, name, f"must be > 0, got {value}")
+        require(self.dt_s <= 0.1, "dt_s", f"must be at most 0.1 s, got {self.dt_s}")
+        require(1 <= self.substeps <= 100, "substeps", f"must be in 1..100, got {self.substeps}")
+
+
+@dataclass(frozen=True)
+class ILQRConfig:
+    """Iterative LQR on the plant's model: a quadratic cost on the state's distance from the
+    target (upright, cart centred) and on the force, over a finite horizon."""
+
+    horizon: int = 150
+    """Control periods planned ahead (150 x 0.02 s = 3 s, time enough for a swing-up)."""
+    q: tuple[float, float, float, float] = (1.0, 0.1, 4.0, 0.1)
+    """Diagonal state cost per step on (x, ẋ, θ, θ̇) minus their targets."""
+    r: float = 0.002
+    """Cost per step on the force squared (per N²)."""
+    q_final: tuple[float, float, float, float] = (50.0, 5.0, 200.0, 5.0)
+    """Diagonal state cost at the end of the horizon."""
+    max_iterations: int = 200
+    """Iterations of the first (offline) optimisation, the run's "training"."""
+    mpc_iterations: int = 1
+    """Iterations per control step when re-planning in closed loop (warm-started)."""
+    tolerance: float = 1e-7
+    """Stop when an accepted iteration lowers the cost by less than this fraction."""
+    mu_init: float = 1.0
+    """Initial Levenberg-Marquardt regularisation μ added to V_xx in Q_uu and Q_ux."""
+    mu_min: float = 1e-6
+    """μ below this is taken as 0."""
+    mu_max: float = 1e10
+    """Give up (keep the best plan) when μ would grow past this."""
+    mu_factor: float = 2.0
+    """Δ₀: after a failed step Δ <- max(Δ₀, Δ·Δ₀), μ <- max(μ_min, μ·Δ); after a success
+    Δ <- min(1, Δ/Δ₀), μ <- μ·Δ."""
+    mode: str = "mpc"
+    """Closed loop: 'mpc' (re-plan from the measured state every step) or 'feedback'
+    (u + k + K δx along the stored plan, no re-planning)."""
+
+    def __post_init__(self) -> None:
+        require(1 <= self.horizon <= 10_000, "horizon", f"must be in 1..10,000 steps, got {self.horizon}")
+        for name in ("q", "q_final"):
+            weights = getattr(self, name)
+            require(len(weights) == 4, name, f"needs 4 weights (x, ẋ, θ, θ̇), got {len(weights)}")
+            require(all(w >= 0 for w in weights), name, f"weights must be >= 0, got {list(weights)}")
+        require(self.r > 0, "r", f"must be > 0, got {self.r}")
+        require(self.max_iterations >= 1, "max_iterations", f"must be >= 1, got {self.max_iterations}")
+        require(self.mpc_iterations >= 1, "mpc_iterations", f"must be >= 1, got {self.mpc_iterations}")
+        require(self.tolerance >= 0, "tolerance", f"must be >= 0, got {self.tolerance}")
+        require(0 <= self.mu_min <= self.mu_init < self.mu_max, "mu_init", "needs mu_min <= mu_init < mu_max")
+        require(self.mu_factor > 1, "mu_factor", f"must be > 1, got {self.mu_factor}")
+        require(self.mode in ("mpc", "feedback"), "mode", f"must be 'mpc' or 'feedback', got {self.mode!r}")
+
+
+# ---------------------------------------------------------------------------------------
 # The learners
 # ---------------------------------------------------------------------------------------
 

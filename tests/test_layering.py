@@ -24,6 +24,7 @@ ALLOWED = {
     "navrl.config": {"navrl.errors"},
     "navrl.sim": {"navrl.sim", "navrl.errors", "navrl.config"},
     "navrl.learners": {"navrl.learners", "navrl.errors", "navrl.config"},
+    "navrl.control": {"navrl.control", "navrl.errors", "navrl.config"},
     "navrl.store": {"navrl.store", "navrl.errors", "navrl.config"},
 }
 
