@@ -40,15 +40,6 @@ class CartPoleModel:
         self.h = config.dt_s / config.substeps
         self.substeps = config.substeps
 
-    def accelerations(self, theta, theta_dot, force):
-        """(ẍ, θ̈) at the given angle, rate and force (numpy arrays broadcast, or floats)."""
-        c, s = np.cos(theta), np.sin(theta)
-        a12 = self._mp * c
-        det = self._a11 * self._a22 - a12 * a12
-        b1 = force + self._mp * s * theta_dot * theta_dot
-        b2 = self._mgp * s
-        return (self._a22 * b1 - a12 * b2) / det, (self._a11 * b2 - a12 * b1) / det
-
     def step(self, s_S: np.ndarray, u: float) -> np.ndarray:
         """The state one control period after ``s_S`` with the force ``u`` held (floats, fast)."""
         x, v, th, w = (float(value) for value in s_S)
@@ -87,8 +78,7 @@ class CartPoleModel:
         J = np.zeros((n, STATE_SIZE, STATE_SIZE))
         Bs = np.zeros((n, STATE_SIZE))
         for _ in range(self.substeps):
-            xdd_th, xdd_w, xdd_u, thdd_th, thdd_w, thdd_u = self._acceleration_derivatives(th, w, u)
-            xdd, thdd = self.accelerations(th, w, u)
+            xdd, thdd, xdd_th, xdd_w, xdd_u, thdd_th, thdd_w, thdd_u = self._accelerations(th, w, u)
             # one substep: v' = v + h ẍ, w' = w + h θ̈, x' = x + h v', θ' = θ + h w'
             J[:] = 0.0
             J[:, 1, 1] = 1.0
@@ -112,8 +102,8 @@ class CartPoleModel:
             th = th + h * w
         return A, B
 
-    def _acceleration_derivatives(self, th: np.ndarray, w: np.ndarray, u: np.ndarray):
-        """∂ẍ/∂θ, ∂ẍ/∂θ̇, ∂ẍ/∂F, ∂θ̈/∂θ, ∂θ̈/∂θ̇, ∂θ̈/∂F."""
+    def _accelerations(self, th: np.ndarray, w: np.ndarray, u: np.ndarray):
+        """ẍ, θ̈ and their derivatives ∂ẍ/∂θ, ∂ẍ/∂θ̇, ∂ẍ/∂F, ∂θ̈/∂θ, ∂θ̈/∂θ̇, ∂θ̈/∂F (over T)."""
         c, s = np.cos(th), np.sin(th)
         a11, a22, mp = self._a11, self._a22, self._mp
         a12, a12_th = mp * c, -mp * s
@@ -126,6 +116,8 @@ class CartPoleModel:
         n1_th = a22 * b1_th - a12_th * b2 - a12 * b2_th
         n2_th = a11 * b2_th - a12_th * b1 - a12 * b1_th
         return (
+            n1 / det,
+            n2 / det,
             (n1_th * det - n1 * det_th) / det**2,
             a22 * b1_w / det,
             a22 / det,

@@ -127,20 +127,16 @@ def optimize(
     u_T = np.clip(np.asarray(u_init_T, np.float64), -u_max, u_max)
     s_TS = model.rollout(s0_S, u_T)
     current = cost.total(s_TS, u_T)
-    K_TS = np.zeros((len(u_T), s_TS.shape[1]))
-    result = Result(Plan(s_TS, u_T, K_TS, current), [current])
+    result = Result(Plan(s_TS, u_T, np.zeros((len(u_T), s_TS.shape[1])), current), [current])
     for _ in range(iterations):
         result.iterations += 1
         A_TSS, B_TS = model.jacobians(s_TS[:-1], u_T)
         backward = _backward(A_TSS, B_TS, s_TS, u_T, cost, reg.mu, u_max)
-        if backward is None:  # Q_uu not positive: regularise more
-            reg.failed(config)
-            if reg.mu > config.mu_max:
-                break
-            continue
-        k_T, K_TS, dv1, dv2 = backward
-        accepted = _line_search(model, s0_S, s_TS, u_T, k_T, K_TS, cost, current, dv1, dv2, u_max)
-        if accepted is None:
+        accepted = None
+        if backward is not None:  # else Q_uu was not positive
+            k_T, gains_TS, dv1, dv2 = backward
+            accepted = _line_search(model, s0_S, s_TS, u_T, k_T, gains_TS, cost, current, dv1, dv2, u_max)
+        if accepted is None:  # regularise more
             reg.failed(config)
             if reg.mu > config.mu_max:
                 break
@@ -149,7 +145,7 @@ def optimize(
         reg.succeeded(config)
         drop = (current - new) / max(abs(current), 1e-12)
         current = new
-        result.plan = Plan(s_TS, u_T, K_TS, current)
+        result.plan = Plan(s_TS, u_T, gains_TS, current)
         result.costs.append(current)
         if drop < config.tolerance:
             result.converged = True
@@ -275,7 +271,7 @@ class ILQRController:
                 return float(np.clip(u, -self.u_max, self.u_max))
             return plan.control(t, self._aligned(s_S, plan.s_TS[t]), self.u_max)
         started = time.perf_counter()
-        s_S = self._aligned(s_S, plan.s_TS[min(1, len(plan.u_T)) if t else 0])
+        s_S = self._aligned(s_S, plan.s_TS[1 if t else 0])  # where the last plan put us now
         warm = plan.u_T if t == 0 else np.append(plan.u_T[1:], plan.u_T[-1])
         result = optimize(
             self.model,
