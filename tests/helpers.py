@@ -109,33 +109,21 @@ def finish_untrained(store: Store, run: Run) -> Run:
     """Store for a `created` run what a finished run of its plan keeps, without a training step.
 
     The run service starts the run (status `running`, its lease) and builds its Trainer, whose
-    learner the registry builds from the run's config (untrained weights). At the planned step
-    the trainer's evaluator evaluates its greedy policy, as the trainer's last evaluation does
-    (the evaluation row and its ``eval/*`` metrics), and the trainer's checkpoint code is used
-    to store a ``best`` checkpoint (weights and the evaluation's score) and a ``final`` one (the
+    learner the registry builds from the run's config (untrained weights). With its step counter
+    set to the plan, the trainer then runs its own periodic evaluation (the evaluation row, its
+    ``eval/*`` metrics and a ``best`` checkpoint) and saves its own ``final`` checkpoint (the
     full training state and weights); then the run is `finished` at its planned steps. A real
     run also keeps periodic checkpoints and ``train/*``, ``learner/*`` and ``time/*`` metrics.
 
-    The training state is the trainer's before its first step: tests that resume a run must
-    train it for real.
+    The learner and envs are as before a first step (only the loop counter moved): tests that
+    resume a run must train it for real.
     """
-    from navrl.checkpoints import encode, policy_weights  # torch: loaded once a test builds a run
-    from navrl.evaluate import validation_seed
-    from navrl.train import greedy_policy
-
     step = run.steps_planned
     trainer = start_training(store, run, resume=False)
     try:
-        cfg = trainer.cfg.train
-        policy = greedy_policy(trainer.learner)
-        result = trainer.evaluator.run(policy, episodes=cfg.eval_episodes, seed=validation_seed(cfg.seed))
-        summary = result.summary()
-        store.add_evaluation(run.id, step=step, episodes=result.episodes, **summary)
-        store.log_step(run.id, step, {f"eval/{k}": v for k, v in summary.items() if isinstance(v, float)})
-        weights = policy_weights(trainer.learner)
-        score = {"success_rate": result.rates["success"], "mean_return": result.mean_return}
-        store.save_checkpoint(run.id, step=step, kind="best", state=None, weights=weights, eval_metrics=score)
-        store.save_checkpoint(run.id, step=step, kind="final", state=encode(trainer.state()), weights=weights)
+        trainer.loop.step = step  # the rows below are stored at the planned step, by the trainer's own code
+        trainer._evaluate()  # the evaluation, its eval/* metrics and the `best` checkpoint
+        trainer._checkpoint("final")
         return store.update_status(run.id, "finished", steps_done=step)
     finally:
         trainer.close()
