@@ -18,18 +18,28 @@ def navrl(store: str, *args: str) -> subprocess.CompletedProcess:
 
 
 def existing(store: str) -> set[str]:
-    """The names of the runs in ``store`` (none when it does not exist yet)."""
+    """The names of the finished runs in ``store`` (none when it does not exist yet); a run
+    that stopped early is not among them: ``train_and_test`` resumes it."""
+    return {name for name, status in _statuses(store).items() if status == "finished"}
+
+
+def _statuses(store: str) -> dict[str, str]:
+    """Each run's status by name (none when the store does not exist yet)."""
     if not os.path.exists(store):
-        return set()
+        return {}
     listed = navrl(store, "runs", "list", "--json")
-    return {row["name"] for row in json.loads(listed.stdout)} if listed.returncode == 0 else set()
+    return {row["name"]: row["status"] for row in json.loads(listed.stdout)} if listed.returncode == 0 else {}
 
 
 def train_and_test(store: str, name: str, train_args: list[str], episodes: int) -> str:
-    """``navrl train --name NAME TRAIN_ARGS``, then ``navrl eval NAME --episodes EPISODES``
-    (its best checkpoint on the test episodes); a line saying how it went."""
+    """``navrl train --name NAME TRAIN_ARGS`` (``navrl resume NAME`` when an interrupted bench
+    left the run unfinished), then ``navrl eval NAME --episodes EPISODES`` (its best checkpoint
+    on the test episodes); a line saying how it went."""
     started = time.perf_counter()
-    trained = navrl(store, "train", "--name", name, *train_args)
+    if name in _statuses(store):
+        trained = navrl(store, "resume", name)
+    else:
+        trained = navrl(store, "train", "--name", name, *train_args)
     if trained.returncode != 0:
         return f"{name}: train failed: {trained.stdout.strip().splitlines()[-1:]}"
     evaluated = navrl(store, "eval", name, "--episodes", str(episodes))

@@ -387,11 +387,16 @@ def _warnings(runs: list[RunScore], groups: list[Group], keys: Sequence[str]) ->
 # -- grouping -----------------------------------------------------------------------------
 
 
+_FOLLOWERS = (SEED_KEY, "init.checkpoint_id", "init.sha256")
+"""Keys left out of the automatic grouping: the seed, and what navrl pins after init.run."""
+
+
 def _differing(runs: Sequence[Run]) -> list[str]:
-    """Setting keys on which the runs that have them disagree (the seed excluded)."""
+    """Setting keys on which the runs that have them disagree (the seed and the pinned
+    details of a fine-tuning source excluded)."""
     flat = [run_settings(r) for r in runs]
     keys = dict.fromkeys(k for f in flat for k in f)
-    return [k for k in keys if k != SEED_KEY and len({json.dumps(f[k]) for f in flat if k in f}) > 1]
+    return [k for k in keys if k not in _FOLLOWERS and len({json.dumps(f[k]) for f in flat if k in f}) > 1]
 
 
 def grouping_keys(runs: Sequence[Run], group_by: Sequence[str]) -> list[str]:

@@ -1091,6 +1091,38 @@ class TrainConfig:
         require(self.stop_window >= 1, "stop_window", f"must be >= 1, got {self.stop_window}")
 
 
+@dataclass(frozen=True)
+class InitConfig:
+    """Where a run's networks start: freshly initialised from the run seed, or from another
+    run's weights (fine-tuning; ``navrl train --init-from RUN[:CHECKPOINT]``)."""
+
+    run: str | None = None
+    """The run whose weights this run starts from (its id or name in the same store); none:
+    fresh networks. navrl stores the run's id once it has checked the weights fit."""
+    checkpoint: str = "last"
+    """Which of its checkpoints: 'last' (every network: Q and target, or actor and critics),
+    'best' (its policy network only; TD3 critics then start fresh) or a step number."""
+    replay: bool = False
+    """Also start with the source's replay transitions (needs a checkpoint with a training state,
+    and the same reward, discount and n-step settings, which made them)."""
+    checkpoint_id: int | None = None
+    """Set by navrl when the run is created: the id of the checkpoint it starts from."""
+    sha256: str | None = None
+    """Set by navrl when the run is created: the sha256 of the checkpoint part the weights come
+    from, checked again when training starts."""
+
+    def __post_init__(self) -> None:
+        text = self.checkpoint.strip()
+        require(
+            text in ("best", "last", "latest") or text.isdigit(),
+            "checkpoint",
+            f"must be best, last or a step number, got {self.checkpoint!r}",
+        )
+        require(
+            self.run is None or self.run.strip() != "", "run", "must name a run (its id or name), or be none"
+        )
+
+
 ALGORITHM_ACTIONS = {
     "dqn": "discrete",
     "td3": "continuous",
@@ -1212,6 +1244,8 @@ class RunConfig:
     """Follow-the-gap settings (used when algo is 'gap')."""
     train: TrainConfig = field(default_factory=TrainConfig)
     """Length, seeds and the cadence of evaluation, checkpoints and logs."""
+    init: InitConfig = field(default_factory=InitConfig)
+    """Where the networks start: fresh, or another run's weights (fine-tuning)."""
 
     def __post_init__(self) -> None:
         envs = ", ".join(repr(e) for e in ENV_ALGORITHMS)

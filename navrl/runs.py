@@ -55,11 +55,14 @@ def create_run(
     overrides: Iterable[str] | None = None,
     envs: int | None = None,
     env: str | None = None,
+    init_from: str | None = None,
+    init_replay: bool | None = None,
 ) -> Run:
     """Store a new run (status `created`): defaults < ``config_file`` < the named options <
     ``overrides`` (``key=value``). A world that is unknown or too small for the task, a
     learner larger than this machine's memory, or a mirror the sensor or the action table
-    cannot have fails before anything is stored."""
+    cannot have, or a source of weights (``init.run``) that does not fit, fails before anything
+    is stored."""
     from navrl.config import build_run_config, to_dict
 
     options = {
@@ -71,6 +74,8 @@ def create_run(
             ("train.steps", steps),
             ("train.seed", seed),
             ("train.envs", envs),
+            *init_options(init_from),
+            ("init.replay", init_replay),
         )
         if value is not None
     }
@@ -84,6 +89,10 @@ def create_run(
         from navrl.sim.swingup import OBS_SIZE
 
         check_memory(cfg, OBS_SIZE, len(cfg.swingup.discrete_forces_n) if cfg.action == "discrete" else 1)
+    if cfg.init.run is not None or cfg.init.replay:
+        from navrl.finetune import pin_source  # torch: only for a run that starts from another's weights
+
+        cfg = pin_source(store, cfg)
     return store.create_run(
         algo=cfg.algo,
         world=cfg.world,
@@ -92,6 +101,17 @@ def create_run(
         steps_planned=cfg.train.steps,
         name=name,
     )
+
+
+def init_options(init_from: str | None) -> list[tuple[str, str]]:
+    """``RUN[:CHECKPOINT]`` (``--init-from``) as the settings init.run and init.checkpoint; a
+    colon belongs to the run's name unless best, last or a step number follows it."""
+    if init_from is None:
+        return []
+    run, sep, which = init_from.rpartition(":")
+    if sep and run and (which in ("best", "last", "latest") or which.isdigit()):
+        return [("init.run", run), ("init.checkpoint", which)]
+    return [("init.run", init_from)]
 
 
 def _checked_nav(cfg):

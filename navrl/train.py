@@ -31,6 +31,7 @@ from navrl.checkpoints import (
 )
 from navrl.errors import NavrlError
 from navrl.evaluate import EvalResult, Evaluator, train_seed, validation_seed
+from navrl.finetune import start_from_source
 from navrl.learners.mirror import Mirror
 from navrl.learners.registry import algorithm
 from navrl.learners.state import global_rng_state, set_global_rng_state
@@ -241,6 +242,7 @@ class Trainer:
 
     def start_fresh(self) -> None:
         cfg = self.cfg.train
+        start_from_source(self.store, self.cfg, self.learner)  # fine-tuning: another run's weights
         self.obs, _ = self.env.reset(seed=train_seed(cfg.seed))
         n = cfg.envs
         self.loop = LoopState(

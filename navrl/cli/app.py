@@ -180,6 +180,19 @@ SetOpt = Annotated[
 EnvsOpt = Annotated[
     int | None, typer.Option("--envs", min=1, help="Robots trained side by side (VecNavEnv).")
 ]
+InitFromOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--init-from",
+        metavar="RUN[:CHECKPOINT]",
+        help="Start from another run's weights (fine-tuning): CHECKPOINT is last (default: every "
+        "network), best (the policy only) or a step.",
+    ),
+]
+InitReplayOpt = Annotated[
+    bool | None,
+    typer.Option("--init-replay", help="With --init-from: also start with that run's replay transitions."),
+]
 
 
 def _open_store(url: str | None, *, create: bool = False):

@@ -68,6 +68,19 @@ def runs_list(
     warn_damaged(runs)
 
 
+def _source_run(st, run):
+    """The run ``run`` started from (``init.run``), None when it started fresh or that run is gone."""
+    from navrl.errors import NavrlError
+
+    source = (run.config.get("init") or {}).get("run")
+    if source is None:
+        return None
+    try:
+        return st.get_run(source)
+    except NavrlError:
+        return None
+
+
 @runs_app.command("show")
 def runs_show(run_ref: RunArg, store: StoreOpt = None, as_json: JsonOpt = False) -> None:
     """A run's config, status, checkpoints, last evaluation and learning curve."""
@@ -77,6 +90,7 @@ def runs_show(run_ref: RunArg, store: StoreOpt = None, as_json: JsonOpt = False)
         evaluations = st.list_evaluations(run.id)
         curve = st.metric_history(run.id, "eval/success_rate")
         returns = st.metric_history(run.id, "train/episode_return")
+        source = _source_run(st, run)
     if as_json:
         print_json(
             {
@@ -107,7 +121,7 @@ def runs_show(run_ref: RunArg, store: StoreOpt = None, as_json: JsonOpt = False)
             }
         )
         return
-    print_run(run, checkpoints, evaluations, curve, returns)
+    print_run(run, checkpoints, evaluations, curve, returns, source)
 
 
 @runs_app.command("delete")

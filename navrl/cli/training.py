@@ -12,6 +12,8 @@ from navrl.cli.app import (
     ConfigOpt,
     EnvOpt,
     EnvsOpt,
+    InitFromOpt,
+    InitReplayOpt,
     JsonOpt,
     NameOpt,
     RunArg,
@@ -52,6 +54,8 @@ def create(
     config: ConfigOpt = None,
     overrides: SetOpt = None,
     envs: EnvsOpt = None,
+    init_from: InitFromOpt = None,
+    init_replay: InitReplayOpt = None,
     store: StoreOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
@@ -68,6 +72,8 @@ def create(
             config_file=config,
             overrides=overrides,
             envs=envs,
+            init_from=init_from,
+            init_replay=init_replay,
         )
     if as_json:
         print_json({"id": run.id, "name": run.name, "status": run.status})
@@ -127,13 +133,15 @@ def train(
     config: ConfigOpt = None,
     overrides: SetOpt = None,
     envs: EnvsOpt = None,
+    init_from: InitFromOpt = None,
+    init_replay: InitReplayOpt = None,
     store: StoreOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Create a run and train it (or train a run made by `navrl create`). Ctrl-C checkpoints."""
     with user_errors(), _open_store(store, create=True) as st:
         if run_ref is not None:
-            given = [algo, env, world, steps, seed, name, config, overrides, envs]
+            given = [algo, env, world, steps, seed, name, config, overrides, envs, init_from, init_replay]
             if any(v is not None for v in given):
                 raise NavrlError(
                     "settings apply when a run is created; `navrl train RUN` trains it as created"
@@ -151,6 +159,8 @@ def train(
                 config_file=config,
                 overrides=overrides,
                 envs=envs,
+                init_from=init_from,
+                init_replay=init_replay,
             )
         _train_run(st, run, resume=False, as_json=as_json)
 

@@ -241,9 +241,10 @@ def warn_damaged(runs) -> None:
             )
 
 
-def print_run(run, checkpoints, evaluations, curve, returns) -> None:
+def print_run(run, checkpoints, evaluations, curve, returns, source=None) -> None:
     """`navrl runs show`: the run, the settings that differ from the defaults, its checkpoints,
-    its last evaluation and sparklines of its learning curve."""
+    its last evaluation and sparklines of its learning curve; ``source``: the run it started
+    from (fine-tuning), None when it started fresh or that run is gone."""
     from navrl.compare import run_settings
     from navrl.config import ENV_ALGORITHMS, flatten, task_defaults, to_dict
 
@@ -253,6 +254,16 @@ def print_run(run, checkpoints, evaluations, curve, returns) -> None:
         highlight=False,
     )
     warn_damaged([run])
+    init = run.config.get("init") or {}
+    if init.get("run") is not None:
+        named = f" ({escape(source.name)})" if source is not None else " (no longer in the store)"
+        console.print(
+            f"started from run {escape(str(init['run']))}{named}, its "
+            f"{escape(str(init.get('checkpoint', 'last')))} checkpoint "
+            f"(id {init.get('checkpoint_id')}, sha256 {str(init.get('sha256'))[:12]}…)"
+            + (" with its replay" if init.get("replay") else ""),
+            highlight=False,
+        )
     env = run.config.get("env", "nav")  # the defaults of the run's own task
     defaults = flatten(to_dict(task_defaults(env if env in ENV_ALGORITHMS else "nav", run.algo)))
     changed = {k: v for k, v in run_settings(run).items() if defaults.get(k) != v}

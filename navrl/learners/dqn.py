@@ -294,6 +294,20 @@ class DQN:
             "counters": {"step": self.step, "updates": self.updates, "rounds": self.rounds},
         }
 
+    def start_from(self, source: dict[str, Any], *, replay: bool = False) -> None:
+        """Fine-tuning: take the networks of ``source`` — another DQN's :meth:`state`, or
+        ``{"policy": state dict}`` of its greedy policy alone (a best checkpoint; the target
+        then starts as a copy) — and with ``replay`` its replay transitions. The optimizer,
+        schedules, counters and generators stay this learner's own, as if fresh."""
+        q = source.get("q_net") or source["policy"]
+        self.q_net.load_state_dict(q)
+        if self.target_net is not self.q_net:
+            self.target_net.load_state_dict(source.get("target_net") or q)
+        if self.average_net is not self.q_net:
+            self.average_net.load_state_dict(source.get("average_net") or q)
+        if replay:
+            self.buffer.add_saved(source["replay"])
+
     def load_state(self, state: dict[str, Any]) -> None:
         """Continue from what :meth:`state` returned (by a learner built with the same config and spaces)."""
         check_state(state, "dqn", obs_size=self.obs_size, n_actions=self.n_actions)

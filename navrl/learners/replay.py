@@ -148,6 +148,17 @@ class ReplayBuffer:
             arrays[name] = arrays[name] != 0
         return {"pos": self.pos, "size": self.size, "capacity": self.capacity, **_tensors(arrays)}
 
+    def add_saved(self, state: dict[str, Any]) -> int:
+        """Add the transitions of another buffer's :meth:`state`, oldest first (only the newest
+        ``capacity`` when they do not all fit); returns how many were added."""
+        size, pos = int(state["size"]), int(state["pos"])
+        if size == 0:
+            return 0
+        order = np.arange(size) if size < int(state["capacity"]) else (pos + np.arange(size)) % size
+        order = order[-self.capacity :]
+        self.add(Transitions(*(state[name].numpy()[order] for name in self._FIELDS)))
+        return len(order)
+
     def load_state(self, state: dict[str, Any]) -> None:
         """Restore what :meth:`state` returned."""
         if state["capacity"] != self.capacity:

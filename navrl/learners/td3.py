@@ -346,6 +346,22 @@ class TD3:
             },
         }
 
+    def start_from(self, source: dict[str, Any], *, replay: bool = False) -> None:
+        """Fine-tuning: take the networks of ``source`` — another TD3's :meth:`state`, or
+        ``{"policy": state dict}`` of its actor alone (a best checkpoint; the actor's target
+        then starts as a copy and the critics stay fresh) — and with ``replay`` its replay
+        transitions. Optimizers, schedules, counters and generators stay this learner's own."""
+        actor = source.get("actor") or source["policy"]
+        self.actor.load_state_dict(actor)
+        self.actor_target.load_state_dict(source.get("actor_target") or actor)
+        if self.actor_average is not self.actor:
+            self.actor_average.load_state_dict(source.get("actor_average") or actor)
+        if "critics" in source:
+            self.critics.load_state_dict(source["critics"])
+            self.critics_target.load_state_dict(source["critics_target"])
+        if replay:
+            self.buffer.add_saved(source["replay"])
+
     def load_state(self, state: dict[str, Any]) -> None:
         """Continue from what :meth:`state` returned (by a learner built with the same config and spaces)."""
         check_state(state, "td3", obs_size=self.obs_size, action_size=self.action_size)

@@ -1,0 +1,195 @@
+"""Starting a run from another run's weights: fine-tuning, transfer learning.
+
+``navrl train --init-from RUN[:CHECKPOINT]`` sets ``init.run`` and ``init.checkpoint``. When the
+run is created, :func:`pin_source` checks the source against the new config — the same
+algorithm and task, the same observation and action shapes, networks the weights fit (they
+are loaded once into a learner of the new config), and for ``init.replay`` transitions made
+by the same reward, discount and n-step — and pins it: ``init.run`` becomes the source's id,
+``init.checkpoint_id`` and ``init.sha256`` name the exact bytes. Anything wrong is one
+NavrlError and nothing is stored. When the run starts training, :func:`start_from_source`
+puts those bytes (checked again) into the fresh learner. What the new run keeps its own:
+optimizers, schedules (ε or noise start over), counters and generators.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import replace
+from typing import Any
+
+from navrl.checkpoints import decode, make_learner, run_config
+from navrl.config import RunConfig, flatten, to_dict
+from navrl.errors import NavrlError
+from navrl.learners.registry import algorithm
+
+_REPLAY_KEYS = ("gamma", "replay.n_step")
+"""The learner settings that made the stored transitions' rewards and discounts."""
+
+
+def pin_source(store: Any, cfg: RunConfig) -> RunConfig:
+    """``cfg`` with its ``init`` source checked and pinned (unchanged when it has none)."""
+    init = cfg.init
+    if init.run is None:
+        if init.replay:
+            raise NavrlError(
+                "init.replay: starts with another run's replay, so it needs init.run (--init-from RUN)"
+            )
+        return cfg
+    algo = algorithm(cfg.algo)
+    if not hasattr(algo.learner, "start_from"):
+        raise NavrlError(f"--init-from: {cfg.algo} has no learned weights to start from")
+    try:
+        source = store.get_run(init.run)
+    except NavrlError as exc:
+        raise NavrlError(f"--init-from: {exc}") from None
+    label = f"run {source.id} ({source.name})"
+    source_cfg = run_config(source)
+    if (source_cfg.env, source_cfg.algo) != (cfg.env, cfg.algo):
+        raise NavrlError(
+            f"--init-from: {label} is {source_cfg.algo} on {source_cfg.env}, this run {cfg.algo} on "
+            f"{cfg.env}; a run starts only from weights of its own algorithm and task"
+        )
+    _check_shapes(source_cfg, cfg, label)
+    try:
+        checkpoint = store.find_checkpoint(source.id, init.checkpoint)
+    except NavrlError as exc:
+        raise NavrlError(f"--init-from: {exc}") from None
+    part = "state" if checkpoint.state is not None else "weights"
+    if checkpoint.weights is None and checkpoint.state is None:
+        raise NavrlError(
+            f"--init-from: the checkpoint at step {checkpoint.step:,} of {label} holds no weights"
+        )
+    if init.replay:
+        _check_replay(source_cfg, cfg, label, part, checkpoint.step)
+    learner = _learner(cfg)
+    _start(
+        learner, _source_networks(store.load_checkpoint(checkpoint, part), part), replay=False, label=label
+    )
+    blob = checkpoint.state if part == "state" else checkpoint.weights
+    pinned = replace(init, run=str(source.id), checkpoint_id=checkpoint.id, sha256=blob.sha256)
+    return replace(cfg, init=pinned)
+
+
+def start_from_source(store: Any, cfg: RunConfig, learner: Any) -> None:
+    """Put the pinned source's weights (and replay, with ``init.replay``) into ``learner``."""
+    init = cfg.init
+    if init.run is None:
+        return
+    if init.checkpoint_id is None or init.sha256 is None:
+        raise NavrlError("init.run is set but the source was never checked; create the run with --init-from")
+    label = f"run {init.run}"
+    try:
+        checkpoint = store.get_checkpoint(init.checkpoint_id)
+    except NavrlError:
+        raise NavrlError(
+            f"this run starts from checkpoint {init.checkpoint_id} of {label}, "
+            "which is no longer in the store"
+        ) from None
+    parts = {"state": checkpoint.state, "weights": checkpoint.weights}
+    part = next((p for p, blob in parts.items() if blob is not None and blob.sha256 == init.sha256), None)
+    if part is None:
+        raise NavrlError(
+            f"checkpoint {checkpoint.id} of {label}, which this run starts from, no longer holds the "
+            "weights it was created with (pruned or replaced)"
+        )
+    _start(
+        learner,
+        _source_networks(store.load_checkpoint(checkpoint, part), part),
+        replay=init.replay,
+        label=label,
+    )
+
+
+# -- the pieces ---------------------------------------------------------------------------------
+
+
+def _shapes(cfg: RunConfig) -> dict[str, tuple[str, Any]]:
+    """What the weights' shapes follow: (the settings that set it, its value) by name."""
+    if cfg.env == "nav":
+        from navrl.sim.robot import ObsLayout
+
+        obs = ("sim.lidar.n_beams, sim.observation.last_command", ObsLayout.of(cfg.sim).size)
+        if cfg.action == "discrete":
+            actions = ("sim.discrete_actions", len(cfg.sim.discrete_actions))
+        else:
+            actions = ("sim.action", "continuous (v, ω)")
+    else:
+        from navrl.sim.swingup import OBS_SIZE
+
+        obs = ("", OBS_SIZE)
+        if cfg.action == "discrete":
+            actions = ("swingup.discrete_forces_n", len(cfg.swingup.discrete_forces_n))
+        else:
+            actions = ("swingup.action", "continuous force")
+    return {"observation size": obs, "actions": actions}
+
+
+def _check_shapes(source: RunConfig, cfg: RunConfig, label: str) -> None:
+    theirs, ours = _shapes(source), _shapes(cfg)
+    for what, (keys, value) in ours.items():
+        if theirs[what][1] != value:
+            raise NavrlError(
+                f"--init-from: {label} has {what} {theirs[what][1]}, this run {value} (set by {keys}); "
+                "fine-tuning keeps the observation and action shapes"
+            )
+
+
+def _check_replay(source: RunConfig, cfg: RunConfig, label: str, part: str, step: int) -> None:
+    if part != "state":
+        raise NavrlError(
+            f"--init-replay: the checkpoint at step {step:,} of {label} holds only policy weights, "
+            "no replay; start from its last checkpoint (--init-from RUN:last)"
+        )
+    if not getattr(algorithm(cfg.algo).settings(cfg).replay, "enabled", True):
+        raise NavrlError(f"--init-replay: this run has no replay buffer ({cfg.algo}.replay.enabled=false)")
+    section = "sim.reward" if cfg.env == "nav" else "swingup.reward"
+    keys = [f"{cfg.algo}.{key}" for key in _REPLAY_KEYS] + [section]
+    theirs, ours = flatten(to_dict(source)), flatten(to_dict(cfg))
+    differ = sorted(k for k in ours if k.startswith(tuple(keys)) and theirs.get(k) != ours[k])
+    if differ:
+        raise NavrlError(
+            f"--init-replay: {label}'s transitions were made with other {', '.join(differ)}; "
+            "start without its replay, or with the same settings"
+        )
+
+
+def _learner(cfg: RunConfig) -> Any:
+    from navrl.sim.tasks import spaces
+
+    observation_space, action_space = spaces(cfg.task)
+    return make_learner(cfg, observation_space, action_space)
+
+
+def _source_networks(blob: bytes, part: str) -> dict[str, Any]:
+    """The source learner's state (from a training state) or ``{"policy": ...}`` (weights only)."""
+    data = decode(blob, "source checkpoint")
+    if part == "state":
+        return data["learner"]
+    return {"policy": data["policy"]}
+
+
+_SIZE_MISMATCH = re.compile(
+    r"size mismatch for (\S+): copying a param with shape torch\.Size\(\[([^\]]*)\]\) from checkpoint, "
+    r"the shape in current model is torch\.Size\(\[([^\]]*)\]\)"
+)
+
+
+def _mismatch(exc: Exception) -> str:
+    """What load_state_dict's error says, in a few words."""
+    found = _SIZE_MISMATCH.search(str(exc))
+    if found:
+        name, theirs, ours = found.groups()
+        return f"{name} is {theirs.replace(', ', '×')} there, {ours.replace(', ', '×')} here"
+    lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
+    return lines[-1] if lines else type(exc).__name__
+
+
+def _start(learner: Any, networks: dict[str, Any], *, replay: bool, label: str) -> None:
+    try:
+        learner.start_from(networks, replay=replay)
+    except (RuntimeError, KeyError) as exc:  # load_state_dict: another architecture
+        detail = _mismatch(exc)
+        raise NavrlError(
+            f"--init-from: the weights of {label} do not fit this run's networks ({detail}); "
+            "keep the network settings (hidden_sizes, preset, dueling) of the source"
+        ) from None
