@@ -449,7 +449,11 @@ class SimConfig:
     """The simulated world, robot, sensor and task."""
 
     world: str = "boxes"
-    """A built-in world name (see `navrl worlds list`) or the path of a world file (.toml/.json)."""
+    """A built-in world name (see `navrl worlds list`), the path of a world file (.toml/.json),
+    or a mix of them separated by commas ('boxes,maze,warehouse': equal weights)."""
+    worlds: tuple[tuple[str, float], ...] = ()
+    """A weighted mix of worlds, (world, weight) pairs, e.g. [["boxes", 1], ["maze", 2]]: each
+    episode of each robot draws its world with these odds. Set, it replaces world."""
     action: str = "discrete"
     """Action space: 'discrete' (the discrete_actions table) or 'continuous' (Box [-1, 1]^2 → v, ω)."""
     discrete_actions: tuple[tuple[float, float], ...] = DEFAULT_DISCRETE_ACTIONS
@@ -484,6 +488,32 @@ class SimConfig:
             )
             require(-1 <= w <= 1, f"discrete_actions[{i}]", f"ω fraction {w} is outside [-1, 1]")
         require(self.ray_threads >= 0, "ray_threads", f"must be >= 0, got {self.ray_threads}")
+        key = "worlds" if self.worlds else "world"
+        names = [name for name, _ in self.mix]
+        require(all(names), key, f"names an empty world in {self.world_label!r}")
+        require(len(set(names)) == len(names), key, f"names a world twice in {self.world_label!r}")
+        for name, weight in self.worlds:
+            require(
+                weight > 0 and math.isfinite(weight),
+                "worlds",
+                f"weight of {name!r} must be > 0, got {weight}",
+            )
+
+    @property
+    def mix(self) -> tuple[tuple[str, float], ...]:
+        """The worlds episodes draw from, with their weights (one world: weight 1)."""
+        if self.worlds:
+            return tuple((str(name).strip(), float(weight)) for name, weight in self.worlds)
+        return tuple((name.strip(), 1.0) for name in self.world.split(","))
+
+    @property
+    def world_label(self) -> str:
+        """The world, or the mix's worlds joined by commas (how runs list and compare name it)."""
+        return ",".join(name for name, _ in self.mix)
+
+    def single(self, world: str) -> SimConfig:
+        """These settings in one world of the mix (or any world): its evaluations."""
+        return dataclasses.replace(self, world=world, worlds=())
 
 
 # ---------------------------------------------------------------------------------------
@@ -1045,7 +1075,8 @@ class TrainConfig:
     eval_every: int = 10_000
     """Env steps between evaluations."""
     eval_episodes: int = 50
-    """Episodes per periodic evaluation (fixed validation seeds, deterministic policy; at most 1,000)."""
+    """Episodes per periodic evaluation (fixed validation seeds, deterministic policy; at most 1,000;
+    in a mix of worlds, in each world)."""
     checkpoint_every: int = 10_000
     """Env steps between resumable checkpoints; a kill -9 loses at most this many."""
     keep_checkpoints: int = 2
@@ -1283,8 +1314,9 @@ class RunConfig:
 
     @property
     def world(self) -> str:
-        """What the run's episodes happen in: the navigation world, or 'swingup'."""
-        return self.sim.world if self.env == "nav" else "swingup"
+        """What the run's episodes happen in: the navigation world (a mix's worlds joined by
+        commas), or 'swingup'."""
+        return self.sim.world_label if self.env == "nav" else "swingup"
 
 
 #: The sections only one task reads; set for the other task, they are an error, not ignored.

@@ -123,6 +123,8 @@ class EvalResult:
     """Per episode, the figures only its task has (:data:`TASK_METRICS`); empty for navigation."""
     policy_metrics: dict[str, float] = field(default_factory=dict)
     """Figures of the policy itself over the evaluation (a planner's time per control step)."""
+    per_world: dict[str, EvalResult] = field(default_factory=dict)
+    """In a mix of worlds: each world's own evaluation (``episodes`` holds them all, pooled)."""
     rates: dict[str, float] = field(init=False)
     intervals: dict[str, tuple[float, float]] = field(init=False)
 
@@ -193,6 +195,7 @@ class EvalResult:
             **summary,
             "episodes": len(self.episodes),
             "ci95": {f"{o}_rate": list(self.intervals[o]) for o in OUTCOMES},
+            **({"per_world": {w: r.to_dict() for w, r in self.per_world.items()}} if self.per_world else {}),
         }
 
 
@@ -206,7 +209,8 @@ def evaluate_policy(
     parallel: int = EVAL_PARALLEL_ROBOTS,
     observer: EpisodeObserver | None = None,
 ) -> EvalResult:
-    """Run ``episodes`` episodes seeded ``seed, seed + 1, …`` with ``policy``.
+    """Run ``episodes`` episodes seeded ``seed, seed + 1, …`` with ``policy`` (in a mix of
+    worlds: that many in each world, pooled; each world's result in ``per_world``).
 
     ``seed`` is the env seed of episode 0 (see :func:`eval_seed`). ``deterministic`` only
     records how the caller built the policy. ``observer`` sees every episode as it runs,
@@ -306,6 +310,11 @@ class Evaluator:
         self.sim_config = sim_config
         self.parallel = parallel
         self._sim: NavSim | None = None
+        mix = getattr(sim_config, "mix", ())
+        self._parts = (
+            [Evaluator(sim_config.single(name), parallel=parallel) for name, _ in mix] if len(mix) > 1 else []
+        )
+        """A mix of worlds is evaluated world by world, each on the episodes it would have alone."""
 
     def _sim_for(self, n: int) -> NavSim:
         if self._sim is None or self._sim.n != n:
@@ -314,6 +323,8 @@ class Evaluator:
         return self._sim
 
     def close(self) -> None:
+        for part in self._parts:
+            part.close()
         if self._sim is not None:
             self._sim.close()
             self._sim = None
@@ -330,6 +341,21 @@ class Evaluator:
         """What :func:`evaluate_policy` returns, on this evaluator's NavSim."""
         if episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {episodes}")
+        if self._parts:
+            if observer is not None:
+                raise ValueError(
+                    "an observer watches the episodes of one world; evaluate a mix world by world"
+                )
+            parts = [
+                p.run(policy, episodes=episodes, seed=seed, deterministic=deterministic) for p in self._parts
+            ]
+            return EvalResult(
+                world=self.sim_config.world_label,
+                eval_seed=seed,
+                deterministic=deterministic,
+                episodes=[e for part in parts for e in part.episodes],
+                per_world={part.world: part for part in parts},
+            )
         n = min(self.parallel, episodes)
         sim = self._sim_for(n)
         book = _EpisodeBook(
@@ -431,7 +457,7 @@ def load_checkpoint_policy(
             raise NavrlError(
                 f"--world: run {run.id} ({run.name}) is a {cfg.env} run; worlds are navigation's"
             )
-        cfg = apply_overrides(cfg, {"sim.world": world})
+        cfg = apply_overrides(cfg, {"sim.world": world, "sim.worlds": []})
     probe = make_sim(cfg.task, 1)
     try:
         learner = load_policy(store, checkpoint, cfg, probe.observation_space, action_space(probe))
@@ -500,6 +526,7 @@ def evaluate_checkpoint(
     store.check_writable(run.id)  # before the episodes, not after them
     recording, observer = None, None
     if record is not None:
+        _one_world(loaded, "record")
         recording, observer = _recording(
             record, loaded, episodes=episodes, seed=seed, protect=store_files(store.url)
         )
@@ -517,14 +544,28 @@ def evaluate_checkpoint(
         timing = getattr(loaded.learner, "policy_metrics", None)
         if timing is not None:
             result = dataclasses.replace(result, policy_metrics=timing())
-        store.add_evaluation(
-            run.id,
-            step=checkpoint.step,
-            checkpoint=checkpoint.id,
-            episodes=result.episodes,
-            **result.summary(),
-        )
+        for part in (result, *result.per_world.values()):  # a mix: the pooled one, then each world's
+            store.add_evaluation(
+                run.id,
+                step=checkpoint.step,
+                checkpoint=checkpoint.id,
+                episodes=part.episodes,
+                **part.summary(),
+            )
     return result, checkpoint
+
+
+def _one_world(loaded: CheckpointPolicy, what: str) -> None:
+    """Refuse to draw or record the episodes of a mix of worlds: each picture has one map."""
+    cfg = loaded.config
+    if cfg.env == "nav" and len(cfg.sim.mix) > 1:
+        from navrl.errors import NavrlError
+
+        run = loaded.run
+        raise NavrlError(
+            f"run {run.id} ({run.name}) drives in a mix of worlds ({cfg.sim.world_label}); {what} one "
+            "of them with --world W"
+        )
 
 
 def render_checkpoint(
@@ -549,6 +590,7 @@ def render_checkpoint(
     from navrl.store.urls import store_files
 
     loaded = load_checkpoint_policy(store, run_ref, which=which, world=world)
+    _one_world(loaded, "draw")
     if loaded.config.env == "swingup":
         return _render_swingup(store, loaded, output, episodes=episodes, seed=seed)
     run, checkpoint, sim_config = loaded.run, loaded.checkpoint, loaded.config.sim

@@ -125,14 +125,20 @@ def _checked_nav(cfg):
 
     # A world that is unknown, or too small for the task, fails before the run is stored;
     # so does a mirror the sensor or the action table cannot have.
-    check_task_fits(cfg.sim, get_world(cfg.sim.world))
+    mix = cfg.sim.mix
+    for name, _ in mix:
+        check_task_fits(cfg.sim, get_world(name))
     check_memory(cfg, ObsLayout.of(cfg.sim).size)
     if cfg.train.mirror:
         from navrl.sim.robot import mirror_symmetry
 
         mirror_symmetry(cfg.sim)
-    if cfg.sim.world not in WORLDS:
-        cfg = apply_overrides(cfg, {"sim.world": str(Path(cfg.sim.world).resolve())})
+    resolved = [(name if name in WORLDS else str(Path(name).resolve()), weight) for name, weight in mix]
+    if resolved != list(mix):
+        if cfg.sim.worlds:
+            cfg = apply_overrides(cfg, {"sim.worlds": [list(pair) for pair in resolved]})
+        else:
+            cfg = apply_overrides(cfg, {"sim.world": ",".join(name for name, _ in resolved)})
     return cfg
 
 

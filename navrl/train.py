@@ -66,6 +66,8 @@ class Window:
     outcomes: dict[str, int] = field(default_factory=lambda: {"success": 0, "collision": 0, "timeout": 0})
     updates: int = 0
     diagnostics: dict[str, float] = field(default_factory=dict)
+    world_outcomes: dict[str, dict[str, int]] = field(default_factory=dict)
+    """In a mix of worlds: the outcomes of the episodes of each world."""
 
     def add_diagnostics(self, diag: dict[str, float]) -> None:
         if not diag:
@@ -85,6 +87,11 @@ class Window:
             out["train/episode_length"] = self.lengths / self.episodes
             for outcome, count in self.outcomes.items():
                 out[f"train/{outcome}_rate"] = count / self.episodes
+        for world, outcomes in self.world_outcomes.items():
+            episodes = sum(outcomes.values())
+            out[f"train/{world}/episodes"] = float(episodes)
+            for outcome, count in outcomes.items():
+                out[f"train/{world}/{outcome}_rate"] = count / episodes
         for key, total in self.diagnostics.items():
             out[f"learner/{key}"] = total / self.updates
         return out
@@ -97,6 +104,7 @@ class Window:
             "outcomes": dict(self.outcomes),
             "updates": self.updates,
             "diagnostics": dict(self.diagnostics),
+            "world_outcomes": {world: dict(outcomes) for world, outcomes in self.world_outcomes.items()},
         }
 
 
@@ -163,6 +171,10 @@ class LoopState:
                 outcomes={k: int(v) for k, v in w["outcomes"].items()},
                 updates=int(w["updates"]),
                 diagnostics={k: float(v) for k, v in w["diagnostics"].items()},
+                world_outcomes={
+                    world: {k: int(v) for k, v in outcomes.items()}
+                    for world, outcomes in w.get("world_outcomes", {}).items()
+                },
             ),
             episode_return_N=np.asarray(s["episode_return_N"], dtype=np.float64),
             episode_length_N=np.asarray(s["episode_length_N"], dtype=np.int64),
@@ -272,7 +284,12 @@ class Trainer:
             w.episodes += 1
             w.returns += float(loop.episode_return_N[i])
             w.lengths += float(loop.episode_length_N[i])
-            w.outcomes[info["final_info"]["outcome"][i]] += 1
+            outcome = info["final_info"]["outcome"][i]
+            w.outcomes[outcome] += 1
+            if "world" in info["final_info"]:  # a mix of worlds: which one this episode was in
+                world = self.env.sim.worlds[int(info["final_info"]["world"][i])].name
+                counts = w.world_outcomes.setdefault(world, dict.fromkeys(w.outcomes, 0))
+                counts[outcome] += 1
             loop.episodes += 1
             loop.episode_return_N[i] = 0.0
             loop.episode_length_N[i] = 0
@@ -297,9 +314,10 @@ class Trainer:
         loop.last_eval_step = loop.step
         loop.last_success = result.rates["success"]
         loop.recent_success = [*loop.recent_success, loop.last_success][-cfg.stop_window :]
-        self._logger.log(
-            loop.step, {f"eval/{k}": float(v) for k, v in result.summary().items() if isinstance(v, float)}
-        )
+        rows = {f"eval/{k}": float(v) for k, v in result.summary().items() if isinstance(v, float)}
+        for world, part in result.per_world.items():  # a mix of worlds: each world's figures too
+            rows |= {f"eval/{world}/{k}": float(v) for k, v in part.summary().items() if isinstance(v, float)}
+        self._logger.log(loop.step, rows)
         self._logger.flush()
         self.store.add_evaluation(self.run.id, step=loop.step, episodes=result.episodes, **result.summary())
         score = (result.rates["success"], result.mean_return)

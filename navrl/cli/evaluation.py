@@ -28,7 +28,12 @@ def eval_cmd(
     run_ref: RunArg,
     checkpoint: Annotated[str, typer.Option(help="best, last, or a step number.")] = "best",
     world: Annotated[str | None, typer.Option(help="Evaluate in another world (transfer).")] = None,
-    episodes: Annotated[int, typer.Option(min=1, max=MAX_EPISODES, help="Episodes (fixed seeds).")] = 200,
+    episodes: Annotated[
+        int,
+        typer.Option(
+            min=1, max=MAX_EPISODES, help="Episodes (fixed seeds; in a mix of worlds, in each world)."
+        ),
+    ] = 200,
     seed: Annotated[
         int, typer.Option(min=0, max=10**8, help="Evaluation seed: episode k uses env seed 10^9 + seed + k.")
     ] = 0,

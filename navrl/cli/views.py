@@ -58,6 +58,19 @@ def print_evaluation(ev: dict, *, title: str) -> None:
         f"{'deterministic' if ev['deterministic'] else 'stochastic'} policy",
         highlight=False,
     )
+    if ev.get("per_world"):
+        table = Table(
+            "world", "episodes", "success", "collision", "timeout", "mean return", "SPL", title="per world"
+        )
+        for world, part in ev["per_world"].items():
+            table.add_row(
+                escape(world),
+                str(part["episodes"]),
+                *(f"{part[f'{o}_rate']:.1%}" for o in OUTCOMES),
+                f"{part['mean_return']:.2f}",
+                f"{part['spl']:.3f}",
+            )
+        console.print(table)
 
 
 SPARK = "▁▂▃▄▅▆▇█"

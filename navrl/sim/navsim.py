@@ -61,40 +61,63 @@ def make_config(
 
 
 class NavSim:
-    """N robots in N tiles of one pybullet world: the batched engine behind both envs.
+    """N robots in tiles of one pybullet world: the batched engine behind both envs.
 
     Each robot has its own generator (``rngs[i]``) for layouts, start/goal and sensor noise,
-    so its trajectory does not depend on the others.
+    so its trajectory does not depend on the others. With a mix of worlds (``config.mix``),
+    each robot has a tile of every world of the mix and each of its episodes draws the world
+    (and so the tile) it happens in; with one world nothing is drawn for it.
     """
 
     def __init__(self, config: SimConfig, num_robots: int) -> None:
         if num_robots < 1:
             raise ValueError(f"num_robots must be >= 1, got {num_robots}")
         self.config = config
-        self.world = get_world(config.world)
-        check_task_fits(config, self.world)
+        mix = config.mix
+        self.worlds = [get_world(name) for name, _ in mix]
+        weights = np.array([weight for _, weight in mix])
+        self.world_odds = weights / weights.sum()
+        """The chance that an episode happens in each world of the mix."""
+        for world in self.worlds:
+            check_task_fits(config, world)
+        self.world_label = ",".join(world.name for world in self.worlds)
+        """The world's name, or the mix's names joined by commas."""
         self.n = num_robots
         self.actions = ActionMap(config)
         self.lidar = Lidar(config.lidar)
         robot, task = config.robot, config.task
         self.obs_layout = ObsLayout.of(config)
-        self.observation_space = self.obs_layout.space(robot, math.hypot(*self.world.size_m))
+        diagonal = max(math.hypot(*world.size_m) for world in self.worlds)
+        self.observation_space = self.obs_layout.space(robot, diagonal)
         # Sub-steps keep every move shorter than half the footprint radius: no tunnelling.
         fastest = max(abs(robot.v_min_mps), robot.v_max_mps) * robot.control_period_s
         self.substeps = max(1, math.ceil(fastest / (0.5 * robot.radius_m)))
         self.rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(num_robots)]
 
         self.bullet = BulletWorld(ray_threads=config.ray_threads)
-        pitch = max(self.world.size_m) + 2 * (WALL_THICKNESS_M + config.lidar.max_range_m) + TILE_GAP_M
-        cols = math.ceil(math.sqrt(num_robots))
-        self.origin_N2 = np.array([[(i % cols) * pitch, (i // cols) * pitch] for i in range(num_robots)])
+        k = len(self.worlds)
+        largest = max(max(world.size_m) for world in self.worlds)
+        pitch = largest + 2 * (WALL_THICKNESS_M + config.lidar.max_range_m) + TILE_GAP_M
+        cols = math.ceil(math.sqrt(num_robots * k))
+        tiles = range(num_robots * k)  # robot i's tile of world w: i * k + w
+        self.tile_origins_NK2 = np.array([[(t % cols) * pitch, (t // cols) * pitch] for t in tiles]).reshape(
+            num_robots, k, 2
+        )
+        self.world_N = np.zeros(num_robots, dtype=np.int64)
+        """The index (in ``worlds``) of the world each robot's episode happens in."""
+        self.origin_N2 = self.tile_origins_NK2[:, 0].copy()
+        """Each robot's tile origin in the pybullet world: that of its episode's world."""
         self._build_tiles()
 
-        fixed_boxes, fixed_cylinders = [*self.world.walls, *self.world.boxes], list(self.world.cylinders)
-        self._fixed_clearance = clearance_grid(self.world, fixed_boxes, fixed_cylinders)
-        self._fixed_space = free_space(self._fixed_clearance, self.world, robot.radius_m, task.clearance_m)
         # free_space compares clearances with at most this; farther cells need no exact value.
         self._clearance_reach_m = robot.radius_m + task.clearance_m + GRID_RESOLUTION_M
+        self._fixed_clearance = []
+        self._fixed_space = []
+        for world in self.worlds:
+            fixed_boxes, fixed_cylinders = [*world.walls, *world.boxes], list(world.cylinders)
+            clearance = clearance_grid(world, fixed_boxes, fixed_cylinders)
+            self._fixed_clearance.append(clearance)
+            self._fixed_space.append(free_space(clearance, world, robot.radius_m, task.clearance_m))
 
         n = num_robots
         self.x, self.y, self.yaw = np.zeros(n), np.zeros(n), np.zeros(n)
@@ -107,67 +130,92 @@ class NavSim:
         self.true_ranges_NB = self.ranges_NB.copy()
         self.layouts: list[Layout | None] = [None] * n
 
+    @property
+    def world(self):
+        """The world of a single-world engine (a mix has none: see :meth:`world_of`)."""
+        if len(self.worlds) != 1:
+            raise RuntimeError(f"this NavSim draws its worlds from {self.world_label}; ask world_of(robot)")
+        return self.worlds[0]
+
+    def world_of(self, i: int):
+        """The world robot ``i``'s current episode happens in."""
+        return self.worlds[int(self.world_N[i])]
+
     # -- construction ------------------------------------------------------------------
 
     def _build_tiles(self) -> None:
         """Per tile: one static mesh body for the walls and fixed boxes, a capsule per fixed
-        cylinder, one body per random obstacle (parked until an episode places it), a robot."""
-        b, w = self.bullet, self.world
-        fixed = [box_outline(*box.size_m, *box.center_m, box.yaw_rad) for box in (*w.walls, *w.boxes)]
+        cylinder, one body per random obstacle (parked until an episode places it); a robot
+        per robot, in the tile of its episode's world."""
+        b = self.bullet
         self.robot_ids: list[int] = []
-        self.random_box_ids: list[list[int]] = []
-        self.random_cyl_ids: list[list[int]] = []
-        for ox, oy in self.origin_N2:
-            b.add_obstacles(fixed, float(ox), float(oy))
-            for c in w.cylinders:
-                b.add_cylinder(c.radius_m, ox + c.center_m[0], oy + c.center_m[1])
-            boxes = [b.add_obstacles([box_outline(*size)]) for size in w.random.boxes_m]
-            cyls = [b.add_cylinder(r) for r in w.random.cylinders_m]
-            for body in (*boxes, *cyls):
-                b.park(body)
-            self.random_box_ids.append(boxes)
-            self.random_cyl_ids.append(cyls)
+        self.random_box_ids: list[list[list[int]]] = []
+        """[robot][world]: the bodies of that tile's random boxes."""
+        self.random_cyl_ids: list[list[list[int]]] = []
+        for origins_K2 in self.tile_origins_NK2:
+            boxes_K, cyls_K = [], []
+            for w, (ox, oy) in zip(self.worlds, origins_K2, strict=True):
+                fixed = [box_outline(*box.size_m, *box.center_m, box.yaw_rad) for box in (*w.walls, *w.boxes)]
+                b.add_obstacles(fixed, float(ox), float(oy))
+                for c in w.cylinders:
+                    b.add_cylinder(c.radius_m, ox + c.center_m[0], oy + c.center_m[1])
+                boxes = [b.add_obstacles([box_outline(*size)]) for size in w.random.boxes_m]
+                cyls = [b.add_cylinder(r) for r in w.random.cylinders_m]
+                for body in (*boxes, *cyls):
+                    b.park(body)
+                boxes_K.append(boxes)
+                cyls_K.append(cyls)
+            self.random_box_ids.append(boxes_K)
+            self.random_cyl_ids.append(cyls_K)
+            ox, oy = origins_K2[0]
             self.robot_ids.append(b.add_robot(float(ox), float(oy), self.config.robot.radius_m))
 
     # -- episodes ----------------------------------------------------------------------
 
     def _place_layout(self, i: int, layout: Layout) -> None:
-        """Move tile i's random obstacles to the layout's poses; park those it leaves out."""
+        """Move the random obstacles of robot i's tile to the layout's poses; park those it
+        leaves out."""
         ox, oy = self.origin_N2[i]
-        for j, body in enumerate(self.random_box_ids[i]):
+        w = int(self.world_N[i])
+        for j, body in enumerate(self.random_box_ids[i][w]):
             if j < len(layout.box_xy):
                 self.bullet.move(body, ox + layout.box_xy[j, 0], oy + layout.box_xy[j, 1], layout.box_yaw[j])
             else:
                 self.bullet.park(body)
-        for j, body in enumerate(self.random_cyl_ids[i]):
+        for j, body in enumerate(self.random_cyl_ids[i][w]):
             if j < len(layout.cylinder_xy):
                 self.bullet.move(body, ox + layout.cylinder_xy[j, 0], oy + layout.cylinder_xy[j, 1])
             else:
                 self.bullet.park(body)
 
-    def _layout_space(self, layout: Layout) -> FreeSpace:
+    def _layout_space(self, w: int, layout: Layout) -> FreeSpace:
         if len(layout.box_xy) + len(layout.cylinder_xy) == 0:
-            return self._fixed_space
-        clearance = with_layout_clearance(self._fixed_clearance, self.world, layout, self._clearance_reach_m)
-        return free_space(clearance, self.world, self.config.robot.radius_m, self.config.task.clearance_m)
+            return self._fixed_space[w]
+        world = self.worlds[w]
+        clearance = with_layout_clearance(self._fixed_clearance[w], world, layout, self._clearance_reach_m)
+        return free_space(clearance, world, self.config.robot.radius_m, self.config.task.clearance_m)
 
     def _draw_episode(
-        self, rng: np.random.Generator, options: dict[str, Any]
+        self, w: int, rng: np.random.Generator, options: dict[str, Any]
     ) -> tuple[Layout, tuple[float, float, float, float, float]]:
-        """A layout and a (start x, y, yaw, goal x, y) that fits it, from options or drawn."""
+        """A layout of world ``w`` and a (start x, y, yaw, goal x, y) that fits it, from options
+        or drawn."""
+        world = self.worlds[w]
         for _ in range(LAYOUT_ATTEMPTS):
-            layout = draw_layout(self.world, rng) if options.get("layout", True) else EMPTY_LAYOUT
+            layout = draw_layout(world, rng) if options.get("layout", True) else EMPTY_LAYOUT
             if "start" in options and "goal" in options:
                 (sx, sy, syaw), (gx, gy) = options["start"], options["goal"]
                 return layout, (float(sx), float(sy), float(syaw), float(gx), float(gy))
-            sample = sample_start_goal(self._layout_space(layout), self.config.task.min_goal_distance_m, rng)
+            sample = sample_start_goal(
+                self._layout_space(w, layout), self.config.task.min_goal_distance_m, rng
+            )
             if sample is not None:
                 if "start" in options:
                     sample = (*(float(v) for v in options["start"]), sample[3], sample[4])
                 if "goal" in options:
                     sample = (*sample[:3], *(float(v) for v in options["goal"]))
                 return layout, sample
-        raise no_room_error(self.world)
+        raise no_room_error(world)
 
     def reset_robots(
         self, idx: Sequence[int] | np.ndarray, options: dict[str, Any] | None = None
@@ -176,12 +224,17 @@ class NavSim:
 
         ``options`` (for scripted episodes; applied to every robot in idx): ``"start"``:
         (x, y, yaw) in the arena frame (m, rad); ``"goal"``: (x, y) (m); ``"layout": False``
-        leaves the random obstacles out of the world.
+        leaves the random obstacles out of the world. In a mix, the robot's generator first
+        draws the episode's world.
         """
         options = options or {}
         idx = np.asarray(idx, dtype=np.int64)
         for i in idx:
-            layout, (sx, sy, syaw, gx, gy) = self._draw_episode(self.rngs[i], options)
+            rng = self.rngs[i]
+            if len(self.worlds) > 1:
+                self.world_N[i] = w = int(rng.choice(len(self.worlds), p=self.world_odds))
+                self.origin_N2[i] = self.tile_origins_NK2[i, w]
+            layout, (sx, sy, syaw, gx, gy) = self._draw_episode(int(self.world_N[i]), rng, options)
             self._place_layout(i, layout)
             self.layouts[i] = layout
             self.x[i], self.y[i], self.yaw[i] = sx, sy, (syaw + math.pi) % (2 * math.pi) - math.pi
@@ -246,6 +299,8 @@ class NavSim:
             "distance_to_goal_m": self.dist.copy(),
             "path_length_m": self.path_m.copy(),
         }
+        if len(self.worlds) > 1:
+            info["world"] = self.world_N.copy()  # the index in worlds of each robot's episode's world
         return self._observe(None), r, terminated, truncated, info
 
     def _move(self, v_N: np.ndarray, w_N: np.ndarray) -> np.ndarray:
@@ -318,6 +373,8 @@ class NavSim:
         "steps",
         "ranges_NB",
         "true_ranges_NB",
+        "world_N",
+        "origin_N2",
     )
 
     def state(self) -> dict[str, Any]:
@@ -327,7 +384,7 @@ class NavSim:
             raise RuntimeError("NavSim.state() before every robot has been reset")
         return {
             "num_robots": self.n,
-            "world": self.world.name,
+            "world": self.world_label,
             **{name: getattr(self, name).copy() for name in self._ARRAYS},
             "layouts": [
                 {
@@ -342,7 +399,10 @@ class NavSim:
 
     def load_state(self, state: dict[str, Any]) -> None:
         """Continue from :meth:`state` of a NavSim built with the same config."""
-        check_robots(state, self.n, self.world.name)
+        check_robots(state, self.n, self.world_label)
+        state = {**state}
+        state.setdefault("world_N", np.zeros(self.n, dtype=np.int64))  # saved before mixes: one world
+        state.setdefault("origin_N2", self.tile_origins_NK2[:, 0])
         restore_arrays(self, state, self._ARRAYS)
         for i, (lay, rng_state) in enumerate(zip(state["layouts"], state["rngs"], strict=True)):
             layout = Layout(

@@ -1,0 +1,193 @@
+"""Mixes of worlds (`--world boxes,maze`, `sim.worlds` with weights): each episode of each robot
+draws its world; evaluations run world by world and pool; training metrics and periodic
+evaluations per world; resume stays exact; what cannot draw a mix says so in one line."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from navrl.checkpoints import decode
+from navrl.config import SimConfig, apply_overrides
+from navrl.errors import ConfigError
+from navrl.evaluate import evaluate_policy
+from navrl.runs import open_store
+from navrl.sim.navsim import NavSim
+from navrl.sim.robot import ObsLayout
+from tests.helpers import cli, heading_policy
+
+
+def test_a_mix_is_the_world_list_or_the_weighted_pairs():
+    assert SimConfig(world="boxes, maze").mix == (("boxes", 1.0), ("maze", 1.0))
+    weighted = SimConfig(worlds=(("boxes", 3.0), ("maze", 1.0)))
+    assert weighted.mix == (("boxes", 3.0), ("maze", 1.0)) and weighted.world_label == "boxes,maze"
+    assert weighted.single("maze").mix == (("maze", 1.0),)
+    for bad, needle in [
+        ({"world": "boxes,"}, "names an empty world"),
+        ({"world": "boxes,boxes"}, "names a world twice"),
+        ({"worlds": (("boxes", 0.0),)}, "weight of 'boxes' must be > 0"),
+    ]:
+        with pytest.raises(ConfigError, match=needle):
+            SimConfig(**bad)
+
+
+def test_each_episode_draws_its_world_with_the_odds_and_lives_in_its_tile():
+    sim = NavSim(SimConfig(worlds=(("empty", 3.0), ("maze", 1.0))), 4)
+    try:
+        sim.rngs = [np.random.default_rng(s) for s in range(4)]
+        seen = []
+        for _ in range(100):
+            sim.reset_robots(np.arange(4))
+            for i in range(4):
+                w = int(sim.world_N[i])
+                seen.append(w)
+                assert np.array_equal(sim.origin_N2[i], sim.tile_origins_NK2[i, w])
+                assert sim.world_of(i).name == ("empty", "maze")[w]
+                width, height = sim.world_of(i).size_m
+                assert abs(sim.x[i]) <= width / 2 and abs(sim.y[i]) <= height / 2  # centred arena
+        share = np.mean(np.array(seen) == 0)
+        assert 0.68 < share < 0.82  # 3 : 1 over 400 episodes (sd ≈ 0.02)
+        with pytest.raises(RuntimeError, match="draws its worlds from empty,maze"):
+            _ = sim.world
+    finally:
+        sim.close()
+
+
+def test_the_scan_sees_the_world_of_the_episode():
+    """In the empty arena a 3.5 m lidar often sees nothing; in the maze every scan hits walls."""
+    sim = NavSim(SimConfig(world="empty,maze", lidar=SimConfig().lidar), 2)
+    try:
+        sim.rngs = [np.random.default_rng(s) for s in (1, 2)]
+        free = {"empty": [], "maze": []}
+        for _ in range(30):
+            sim.reset_robots(np.arange(2))
+            for i in range(2):
+                free[sim.world_of(i).name].append(
+                    np.mean(sim.true_ranges_NB[i] >= sim.lidar.max_range_m - 1e-6)
+                )
+        assert np.mean(free["empty"]) > np.mean(free["maze"]) + 0.2
+    finally:
+        sim.close()
+
+
+def test_a_saved_mix_continues_exactly():
+    cfg = SimConfig(world="boxes,warehouse,maze")
+    a, b = NavSim(cfg, 3), NavSim(cfg, 3)
+    try:
+        a.rngs = [np.random.default_rng(s) for s in range(3)]
+        a.reset_robots(np.arange(3))
+        actions = np.random.default_rng(0).integers(0, 7, size=(60, 3))
+        for act in actions[:30]:
+            _, _, terminated, truncated, _ = a.step(act)
+            a.reset_robots(np.flatnonzero(terminated | truncated))
+        b.load_state(a.state())
+        for act in actions[30:]:
+            out_a, out_b = a.step(act), b.step(act)
+            assert np.array_equal(out_a[0], out_b[0]) and np.array_equal(out_a[1], out_b[1])
+            done = np.flatnonzero(out_a[2] | out_a[3])
+            if done.size:
+                assert np.array_equal(a.reset_robots(done), b.reset_robots(done))
+        assert np.array_equal(a.world_N, b.world_N)
+    finally:
+        a.close()
+        b.close()
+
+
+def test_a_mix_is_evaluated_world_by_world_on_the_episodes_each_has_alone():
+    cfg = SimConfig(world="empty,pillars")
+    policy = heading_policy(ObsLayout.of(cfg))
+    pooled = evaluate_policy(policy, cfg, episodes=4, seed=123)
+    assert pooled.world == "empty,pillars" and len(pooled.episodes) == 8
+    for name in ("empty", "pillars"):
+        alone = evaluate_policy(policy, cfg.single(name), episodes=4, seed=123)
+        assert pooled.per_world[name].episodes == alone.episodes
+    assert pooled.episodes == [*pooled.per_world["empty"].episodes, *pooled.per_world["pillars"].episodes]
+
+
+def test_training_on_a_mix_logs_each_world_and_resumes_exactly(tmp_path: Path, tiny: Path):
+    db = str(tmp_path / "runs.db")
+    args = ("--config", str(tiny), "--world", "boxes,maze", "--seed", "2", "--store", db)
+    assert cli("train", *args, "--steps", "800", "--name", "whole")[0] == 0
+    assert cli("train", *args, "--steps", "400", "--name", "split")[0] == 0
+    assert cli("resume", "split", "--steps", "800", "--store", db)[0] == 0
+    with open_store(db) as store:
+        whole, split = store.get_run("whole"), store.get_run("split")
+        assert whole.world == "boxes,maze"
+        for key in (
+            "train/maze/episodes",
+            "train/boxes/success_rate",
+            "eval/maze/success_rate",
+            "learner/loss",
+        ):
+            a, b = store.metric_history(whole.id, key), store.metric_history(split.id, key)
+            assert a.values and (a.steps, a.values) == (b.steps, b.values), key
+        states = [
+            decode(store.load_checkpoint(store.find_checkpoint(r.id, "last"), "state"))
+            for r in (whole, split)
+        ]
+    assert np.array_equal(states[0]["env"]["world_N"].numpy(), states[1]["env"]["world_N"].numpy())
+    for name, tensor in states[0]["learner"]["q_net"].items():
+        assert tensor.equal(states[1]["learner"]["q_net"][name]), name
+
+
+def test_eval_of_a_mix_prints_and_stores_each_world(tmp_path: Path, tiny: Path):
+    db = str(tmp_path / "runs.db")
+    assert (
+        cli("train", "--config", str(tiny), "--world", "empty,pillars", "--steps", "400", "--store", db)[0]
+        == 0
+    )
+    code, out = cli("eval", "1", "--episodes", "3", "--store", db, "--json")
+    assert code == 0, out
+    ev = json.loads(out)
+    assert ev["episodes"] == 6 and set(ev["per_world"]) == {"empty", "pillars"}
+    with open_store(db) as store:
+        tests = [e for e in store.list_evaluations(1) if e.eval_seed == ev["eval_seed"]]
+    assert sorted((e.world, e.episodes) for e in tests) == [
+        ("empty", 3),
+        ("empty,pillars", 6),
+        ("pillars", 3),
+    ]
+    code, out = cli("eval", "1", "--episodes", "2", "--store", db)
+    assert "per world" in out and "pillars" in out
+    code, out = cli("eval", "1", "--episodes", "2", "--world", "pillars", "--store", db, "--json")
+    assert code == 0 and json.loads(out)["world"] == "pillars"  # one world of the mix, as transfer
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["render", "1", "-o", "x.png"], "drives in a mix of worlds (empty,pillars); draw one of them"),
+        (["eval", "1", "--record", "x.mcap"], "record one of them with --world W"),
+    ],
+)
+def test_what_draws_one_map_refuses_a_mix_in_one_line(tmp_path: Path, tiny: Path, args, needle, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    db = str(tmp_path / "runs.db")
+    assert (
+        cli("train", "--config", str(tiny), "--world", "empty,pillars", "--steps", "400", "--store", db)[0]
+        == 0
+    )
+    code, out = cli(*args, "--store", db)
+    assert code == 1 and needle in out and len(out.strip().splitlines()) == 1, out
+    assert not list(tmp_path.glob("x.*"))
+
+
+def test_world_files_in_a_mix_are_stored_as_absolute_paths(tmp_path: Path, tiny: Path, monkeypatch):
+    (tmp_path / "lab.toml").write_text('name = "lab"\nsize_m = [5.0, 4.0]\n')
+    monkeypatch.chdir(tmp_path)
+    db = str(tmp_path / "runs.db")
+    code, out = cli("create", "--config", str(tiny), "--world", "boxes,lab.toml", "--store", db)
+    assert code == 0, out
+    with open_store(db) as store:
+        assert store.get_run(1).world == f"boxes,{tmp_path / 'lab.toml'}"
+    cfg = apply_overrides(SimConfig(), {"worlds": [["lab.toml", 2.0], ["maze", 1.0]]})
+    code, out = cli(
+        "create", "--config", str(tiny), "--set", "sim.worlds=[['lab.toml',2],['maze',1]]", "--store", db
+    )
+    assert code == 0, out
+    with open_store(db) as store:
+        stored = store.get_run(2).config["sim"]["worlds"]
+    assert stored == [[str(tmp_path / "lab.toml"), 2.0], ["maze", 1.0]] and cfg.mix[0] == ("lab.toml", 2.0)
