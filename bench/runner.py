@@ -41,8 +41,8 @@ def train_and_test(store: str, name: str, train_args: list[str], episodes: int) 
     else:
         trained = navrl(store, "train", "--name", name, *train_args)
     if trained.returncode != 0:
-        return f"{name}: train failed: {trained.stdout.strip().splitlines()[-1:]}"
+        return f"{name}: train failed: {(trained.stdout + trained.stderr).strip().splitlines()[-1:]}"
     evaluated = navrl(store, "eval", name, "--episodes", str(episodes))
     if evaluated.returncode != 0:
-        return f"{name}: eval failed: {evaluated.stdout.strip().splitlines()[-1:]}"
+        return f"{name}: eval failed: {(evaluated.stdout + evaluated.stderr).strip().splitlines()[-1:]}"
     return f"{name}: trained and evaluated in {time.perf_counter() - started:.0f} s"

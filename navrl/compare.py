@@ -310,8 +310,9 @@ def select_runs(
 
 
 def is_test(e: Evaluation) -> bool:
-    """Whether ``e`` ran on test episodes (`navrl eval`) rather than validation episodes."""
-    return EVAL_SEED_OFFSET <= e.eval_seed < VALIDATION_SEED_OFFSET
+    """Whether ``e`` ran on test episodes (`navrl eval`) rather than validation episodes,
+    under the run's own settings (not a perturbation of `navrl eval --robustness`)."""
+    return EVAL_SEED_OFFSET <= e.eval_seed < VALIDATION_SEED_OFFSET and e.conditions is None
 
 
 def _wall_s(series: MetricSeries) -> float | None:
@@ -331,7 +332,7 @@ def _working_s(wall: MetricSeries, success: MetricSeries) -> float | None:
 
 def _score_run(store: Store, run: Run, metric: str) -> dict[str, Any]:
     evaluations = store.list_evaluations(run.id)
-    periodic = [e for e in evaluations if not is_test(e)]
+    periodic = [e for e in evaluations if e.eval_seed >= VALIDATION_SEED_OFFSET]
     # The world's name as evaluations store it (a run made from a world file stores the file's
     # path as its world): periodic evaluations always run in the run's own world.
     own = periodic[0].world if periodic else run.world
@@ -350,7 +351,7 @@ def _score_run(store: Store, run: Run, metric: str) -> dict[str, Any]:
 
 def _protocol(e: Evaluation, run: Run) -> tuple[Any, ...]:
     # Validation seeds depend on the run seed by design; the offset within the range is the protocol.
-    seed = e.eval_seed - validation_seed(run.seed) if not is_test(e) else e.eval_seed
+    seed = e.eval_seed - validation_seed(run.seed) if e.eval_seed >= VALIDATION_SEED_OFFSET else e.eval_seed
     return (e.episodes, seed, e.world, e.deterministic)
 
 

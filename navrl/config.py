@@ -282,6 +282,10 @@ DEFAULT_DISCRETE_ACTIONS: tuple[tuple[float, float], ...] = (
 )
 
 
+MAX_LATENCY_STEPS = 20
+"""The longest control latency navrl simulates (control periods)."""
+
+
 @dataclass(frozen=True)
 class RobotConfig:
     """A kinematic differential-drive robot with a round footprint."""
@@ -296,9 +300,27 @@ class RobotConfig:
     """Highest turn rate (rad/s), both directions."""
     control_period_s: float = 0.1
     """Time one action is held (s): one env step."""
+    latency_steps: int = 0
+    """Control periods between a command and its effect (the robot keeps its previous command,
+    standing still at an episode's start); 0: at once."""
+    actuation_noise: float = 0.0
+    """Relative standard deviation of Gaussian noise on the applied v and ω, drawn every step."""
+    slip: float = 0.0
+    """Fraction of the commanded motion lost to wheel slip (v and ω both scaled by 1 - slip)."""
 
     def __post_init__(self) -> None:
         require(self.radius_m > 0, "radius_m", f"must be > 0, got {self.radius_m}")
+        require(
+            0 <= self.latency_steps <= MAX_LATENCY_STEPS,
+            "latency_steps",
+            f"must be in 0..{MAX_LATENCY_STEPS}, got {self.latency_steps}",
+        )
+        require(
+            0 <= self.actuation_noise <= 1,
+            "actuation_noise",
+            f"must be in [0, 1], got {self.actuation_noise}",
+        )
+        require(0 <= self.slip < 1, "slip", f"must be in [0, 1), got {self.slip}")
         require(self.v_max_mps > 0, "v_max_mps", f"must be > 0, got {self.v_max_mps}")
         require(
             self.v_min_mps < self.v_max_mps,
@@ -323,6 +345,8 @@ class LidarConfig:
     """Standard deviation of Gaussian range noise (m); 0 for exact ranges."""
     dropout_prob: float = 0.0
     """Probability that a beam returns nothing (reads max_range_m)."""
+    range_bias_m: float = 0.0
+    """Added to every measured range (m): a miscalibrated sensor."""
 
     def __post_init__(self) -> None:
         require(self.n_beams > 0, "n_beams", f"must be > 0, got {self.n_beams}")
@@ -444,6 +468,75 @@ class RewardConfig:
         )
 
 
+Range = tuple[float, float] | None
+"""A per-episode draw, uniform in [low, high]; none: the fixed setting."""
+
+
+@dataclass(frozen=True)
+class RandomizeConfig:
+    """Domain randomisation: per episode, each robot draws its sensor's and its drive's
+    imperfections from these ranges (uniformly), so a policy learns not to rely on one robot.
+    Every range is off (none, or 0) by default; the fixed values stay in sim.lidar and sim.robot."""
+
+    noise_std_m: Range = None
+    """Lidar range noise standard deviation (m), [low, high]; none: lidar.noise_std_m."""
+    dropout_prob: Range = None
+    """Probability that a beam returns nothing, [low, high]; none: lidar.dropout_prob."""
+    range_bias_m: float = 0.0
+    """A range bias drawn in [-this, this] (m), added to lidar.range_bias_m."""
+    beam_jitter_rad: float = 0.0
+    """Each beam's angle error, drawn per beam in [-this, this] (rad): a miscalibrated scanner."""
+    latency_steps: tuple[int, int] | None = None
+    """Control latency in control periods, [low, high] (integers); none: robot.latency_steps."""
+    actuation_noise: Range = None
+    """Relative noise on the applied v and ω, [low, high]; none: robot.actuation_noise."""
+    slip: Range = None
+    """Wheel slip, [low, high]; none: robot.slip."""
+    speed_scale: Range = None
+    """The robot's real speed limits as a fraction of v_max and ω_max, [low, high] (commands
+    beyond them are clipped); none: the limits the policy is told."""
+
+    def __post_init__(self) -> None:
+        bounds = {
+            "noise_std_m": (0.0, math.inf),
+            "dropout_prob": (0.0, 0.999),
+            "latency_steps": (0, MAX_LATENCY_STEPS),
+            "actuation_noise": (0.0, 1.0),
+            "slip": (0.0, 0.999),
+            "speed_scale": (0.05, 1.0),
+        }
+        for name, (low, high) in bounds.items():
+            value = getattr(self, name)
+            if value is None:
+                continue
+            require(
+                len(value) == 2 and low <= value[0] <= value[1] <= high,
+                name,
+                f"must be [low, high] with {low:g} <= low <= high <= {high:g}, got {list(value)}",
+            )
+        require(self.range_bias_m >= 0, "range_bias_m", f"must be >= 0, got {self.range_bias_m}")
+        require(
+            0 <= self.beam_jitter_rad <= 0.5,
+            "beam_jitter_rad",
+            f"must be in [0, 0.5], got {self.beam_jitter_rad}",
+        )
+
+    @property
+    def active(self) -> bool:
+        """Whether any imperfection is drawn per episode."""
+        return any(
+            getattr(self, name) is not None
+            for name in (
+                "noise_std_m",
+                "dropout_prob",
+                "latency_steps",
+                "actuation_noise",
+                "slip",
+                "speed_scale",
+            )
+        ) or bool(self.range_bias_m or self.beam_jitter_rad)
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """The simulated world, robot, sensor and task."""
@@ -468,6 +561,8 @@ class SimConfig:
     """The observation vector."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """The reward."""
+    randomize: RandomizeConfig = field(default_factory=RandomizeConfig)
+    """Domain randomisation: sensor and drive imperfections drawn per episode (off by default)."""
     ray_threads: int = 1
     """Threads pybullet uses per batch of lidar rays (0: all cores). More than 1 helps only big
     VecNavEnv batches on an idle machine; on a busy one (parallel seeds) threads wait for cores."""

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 import numpy as np
 from gymnasium.utils import seeding
 
-from navrl.config import OUTCOMES
+from navrl.config import OUTCOMES, RandomizeConfig, SimConfig
 from navrl.sim.env import NavSim
 from navrl.sim.tasks import TaskConfig, action_space, make_sim
 from navrl.sim.worlds import get_world
@@ -300,6 +300,9 @@ class _EpisodeBook:
 class Evaluator:
     """Runs evaluations of one sim config, keeping its NavSim from one evaluation to the next.
 
+    Evaluations drive the nominal robot: the config's domain randomisation (``sim.randomize``)
+    is a training aid and is left out (`navrl eval --robustness` measures imperfections).
+
     Building the tiles of a NavSim costs about 0.1 s, as much as a short evaluation; the
     training loop evaluates every few thousand steps. Nothing carries over between
     evaluations: every episode starts from a robot reset with its own seed, so a result is
@@ -307,6 +310,8 @@ class Evaluator:
     """
 
     def __init__(self, sim_config: TaskConfig, *, parallel: int = EVAL_PARALLEL_ROBOTS) -> None:
+        if isinstance(sim_config, SimConfig) and sim_config.randomize.active:
+            sim_config = dataclasses.replace(sim_config, randomize=RandomizeConfig())  # the nominal robot
         self.sim_config = sim_config
         self.parallel = parallel
         self._sim: NavSim | None = None
@@ -544,15 +549,22 @@ def evaluate_checkpoint(
         timing = getattr(loaded.learner, "policy_metrics", None)
         if timing is not None:
             result = dataclasses.replace(result, policy_metrics=timing())
-        for part in (result, *result.per_world.values()):  # a mix: the pooled one, then each world's
-            store.add_evaluation(
-                run.id,
-                step=checkpoint.step,
-                checkpoint=checkpoint.id,
-                episodes=part.episodes,
-                **part.summary(),
-            )
+        store_result(store, checkpoint, result)
     return result, checkpoint
+
+
+def store_result(store, checkpoint, result: EvalResult, conditions: dict[str, Any] | None = None) -> None:
+    """Store an evaluation of ``checkpoint`` (in a mix: each world's, then the pooled one, which
+    `runs list` then shows as the last); ``conditions``: what it changed from the run's settings."""
+    for part in (*result.per_world.values(), result):
+        store.add_evaluation(
+            checkpoint.run_id,
+            step=checkpoint.step,
+            checkpoint=checkpoint.id,
+            episodes=part.episodes,
+            conditions=conditions,
+            **part.summary(),
+        )
 
 
 def _one_world(loaded: CheckpointPolicy, what: str) -> None:

@@ -135,3 +135,30 @@ def finish_untrained(store: Store, run: Run) -> Run:
         return store.update_status(run.id, "finished", steps_done=step)
     finally:
         trainer.close()
+
+
+def assert_sim_continues_exactly(cfg, n: int = 3, steps: int = 80) -> None:
+    """A NavSim of ``cfg`` driven by random actions (ended episodes reset), saved halfway and
+    loaded into a fresh one: both go on to produce the same observations, rewards and resets."""
+    from navrl.sim.navsim import NavSim
+
+    a, b = NavSim(cfg, n), NavSim(cfg, n)
+    try:
+        a.rngs = [np.random.default_rng(s) for s in range(n)]
+        a.reset_robots(np.arange(n))
+        actions = np.random.default_rng(1).integers(0, len(cfg.discrete_actions), size=(steps, n))
+        for act in actions[: steps // 2]:
+            _, _, terminated, truncated, _ = a.step(act)
+            a.reset_robots(np.flatnonzero(terminated | truncated))
+        b.load_state(a.state())
+        for act in actions[steps // 2 :]:
+            out_a, out_b = a.step(act), b.step(act)
+            assert np.array_equal(out_a[0], out_b[0]) and np.array_equal(out_a[1], out_b[1])
+            done = np.flatnonzero(out_a[2] | out_a[3])
+            if done.size:
+                assert np.array_equal(a.reset_robots(done), b.reset_robots(done))
+        for name in a._ARRAYS:
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    finally:
+        a.close()
+        b.close()

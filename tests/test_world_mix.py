@@ -17,7 +17,7 @@ from navrl.evaluate import evaluate_policy
 from navrl.runs import open_store
 from navrl.sim.navsim import NavSim
 from navrl.sim.robot import ObsLayout
-from tests.helpers import cli, heading_policy
+from tests.helpers import assert_sim_continues_exactly, cli, heading_policy
 
 
 def test_a_mix_is_the_world_list_or_the_weighted_pairs():
@@ -74,26 +74,7 @@ def test_the_scan_sees_the_world_of_the_episode():
 
 
 def test_a_saved_mix_continues_exactly():
-    cfg = SimConfig(world="boxes,warehouse,maze")
-    a, b = NavSim(cfg, 3), NavSim(cfg, 3)
-    try:
-        a.rngs = [np.random.default_rng(s) for s in range(3)]
-        a.reset_robots(np.arange(3))
-        actions = np.random.default_rng(0).integers(0, 7, size=(60, 3))
-        for act in actions[:30]:
-            _, _, terminated, truncated, _ = a.step(act)
-            a.reset_robots(np.flatnonzero(terminated | truncated))
-        b.load_state(a.state())
-        for act in actions[30:]:
-            out_a, out_b = a.step(act), b.step(act)
-            assert np.array_equal(out_a[0], out_b[0]) and np.array_equal(out_a[1], out_b[1])
-            done = np.flatnonzero(out_a[2] | out_a[3])
-            if done.size:
-                assert np.array_equal(a.reset_robots(done), b.reset_robots(done))
-        assert np.array_equal(a.world_N, b.world_N)
-    finally:
-        a.close()
-        b.close()
+    assert_sim_continues_exactly(SimConfig(world="boxes,warehouse,maze"))
 
 
 def test_a_mix_is_evaluated_world_by_world_on_the_episodes_each_has_alone():
@@ -145,11 +126,9 @@ def test_eval_of_a_mix_prints_and_stores_each_world(tmp_path: Path, tiny: Path):
     assert ev["episodes"] == 6 and set(ev["per_world"]) == {"empty", "pillars"}
     with open_store(db) as store:
         tests = [e for e in store.list_evaluations(1) if e.eval_seed == ev["eval_seed"]]
-    assert sorted((e.world, e.episodes) for e in tests) == [
-        ("empty", 3),
-        ("empty,pillars", 6),
-        ("pillars", 3),
-    ]
+    assert [(e.world, e.episodes) for e in tests] == [("empty", 3), ("pillars", 3), ("empty,pillars", 6)]
+    code, out = cli("runs", "list", "--store", db, "--json")
+    assert json.loads(out)[0]["last_success_rate"] == ev["success_rate"]  # the pooled one is the last
     code, out = cli("eval", "1", "--episodes", "2", "--store", db)
     assert "per world" in out and "pillars" in out
     code, out = cli("eval", "1", "--episodes", "2", "--world", "pillars", "--store", db, "--json")

@@ -20,7 +20,7 @@ from navrl.cli.app import (
     print_json,
     user_errors,
 )
-from navrl.cli.views import print_evaluation
+from navrl.cli.views import print_evaluation, print_robustness
 
 
 @app.command("eval")
@@ -49,12 +49,23 @@ def eval_cmd(
             "Q-values / actor output, outcomes).",
         ),
     ] = None,
+    robustness: Annotated[
+        bool,
+        typer.Option(
+            "--robustness",
+            help="Also run the episodes under each standard perturbation of the sensor and the drive "
+            "(noise ×3, 10% dropout, 2 periods of latency, ...): one table, stored with the run.",
+        ),
+    ] = False,
     store: StoreOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Measure a checkpoint on fixed episodes: success / collision / timeout with 95% CIs, return, SPL."""
     from navrl.evaluate import evaluate_checkpoint
 
+    if robustness:
+        _robustness(run_ref, checkpoint, world, episodes, seed, stochastic, record, store, as_json)
+        return
     with user_errors():
         guard_outputs({"--record": record}, inputs=(world,), store=store, suffix=".mcap")
     with user_errors(), _open_store(store) as st:
@@ -82,3 +93,28 @@ def eval_cmd(
             highlight=False,
             soft_wrap=True,
         )
+
+
+def _robustness(run_ref, checkpoint, world, episodes, seed, stochastic, record, store, as_json) -> None:
+    """`navrl eval --robustness`: the nominal and perturbed evaluations, one table."""
+    from navrl.errors import NavrlError
+    from navrl.robustness import evaluate_robustness
+
+    with user_errors():
+        if record is not None or stochastic:
+            raise NavrlError(
+                "--robustness evaluates the deterministic policy without recording; "
+                "leave out " + ("--record" if record is not None else "--stochastic")
+            )
+        with _open_store(store) as st:
+            rows, ckpt = evaluate_robustness(
+                st, run_ref, which=checkpoint, world=world, episodes=episodes, seed=seed
+            )
+    nominal = rows[0].result
+    table = [row.to_dict(nominal) for row in rows]
+    if as_json:
+        print_json({"checkpoint_step": ckpt.step, "conditions": table})
+        return
+    print_robustness(
+        table, title=f"run {ckpt.run_id}, checkpoint at {ckpt.step:,} steps ({ckpt.kind}): robustness"
+    )

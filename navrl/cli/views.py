@@ -73,6 +73,33 @@ def print_evaluation(ev: dict, *, title: str) -> None:
         console.print(table)
 
 
+def print_robustness(rows: list[dict], *, title: str) -> None:
+    """`navrl eval --robustness`: success and its drop under each perturbation."""
+    table = Table(title=title)
+    table.add_column("condition", no_wrap=True)
+    for head in ("success (95% CI)", "vs nominal", "collision", "timeout", "SPL"):
+        table.add_column(head)
+    for r in rows:
+        lo, hi = r["ci95"]["success_rate"]
+        change = -100 * r["success_drop"] + 0.0  # + 0.0: no "-0.0"
+        drop = "" if r["name"] == "nominal" else f"{0.0 if abs(change) < 0.05 else change:+.1f} pt"
+        table.add_row(
+            escape(r["name"]),
+            f"{r['success_rate']:.1%} ({lo:.1%} – {hi:.1%})",
+            drop,
+            f"{r['collision_rate']:.1%}",
+            f"{r['timeout_rate']:.1%}",
+            f"{r['spl']:.3f}",
+        )
+    console.print(table)
+    first = rows[0]
+    console.print(
+        f"{first['episodes']} test episodes in {first['world']} per condition, eval seed "
+        f"{first['eval_seed']}; vs nominal: the change in success (points)",
+        highlight=False,
+    )
+
+
 SPARK = "▁▂▃▄▅▆▇█"
 
 

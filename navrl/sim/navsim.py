@@ -129,6 +129,54 @@ class NavSim:
         self.ranges_NB = np.full((n, config.lidar.n_beams), config.lidar.max_range_m)
         self.true_ranges_NB = self.ranges_NB.copy()
         self.layouts: list[Layout | None] = [None] * n
+        self._init_conditions()
+
+    def _init_conditions(self) -> None:
+        """Each robot's sensor and drive imperfections: the fixed settings, which domain
+        randomisation (``config.randomize``) replaces with per-episode draws."""
+        n, lidar, robot, rand = self.n, self.config.lidar, self.config.robot, self.config.randomize
+        self.noise_N = np.full(n, lidar.noise_std_m)
+        self.dropout_N = np.full(n, lidar.dropout_prob)
+        self.bias_N = np.full(n, lidar.range_bias_m)
+        self.jitter_NB = np.zeros((n, lidar.n_beams))
+        self.latency_N = np.full(n, robot.latency_steps, dtype=np.int64)
+        self.act_noise_N = np.full(n, robot.actuation_noise)
+        self.slip_N = np.full(n, robot.slip)
+        self.speed_N = np.ones(n)
+        longest = max(robot.latency_steps, rand.latency_steps[1] if rand.latency_steps else 0)
+        self.past_v_NL = np.zeros((n, longest))
+        """The commands of the last ``longest`` steps, newest first (what latency delays)."""
+        self.past_w_NL = np.zeros((n, longest))
+        self._jitter = rand.beam_jitter_rad > 0
+        self._drive_perturbed = bool(
+            longest
+            or robot.actuation_noise
+            or robot.slip
+            or rand.actuation_noise
+            or rand.slip
+            or rand.speed_scale
+        )
+
+    def _draw_conditions(self, i: int, rng: np.random.Generator) -> None:
+        """Robot i's imperfections for its new episode, drawn from the randomisation ranges."""
+        lidar, robot, rand = self.config.lidar, self.config.robot, self.config.randomize
+
+        def draw(span: tuple[float, float] | None, fixed: float) -> float:
+            return fixed if span is None else float(rng.uniform(span[0], span[1]))
+
+        self.noise_N[i] = draw(rand.noise_std_m, lidar.noise_std_m)
+        self.dropout_N[i] = draw(rand.dropout_prob, lidar.dropout_prob)
+        bias = rand.range_bias_m
+        self.bias_N[i] = lidar.range_bias_m + (float(rng.uniform(-bias, bias)) if bias else 0.0)
+        if self._jitter:
+            self.jitter_NB[i] = rng.uniform(-rand.beam_jitter_rad, rand.beam_jitter_rad, size=lidar.n_beams)
+        latency = rand.latency_steps
+        self.latency_N[i] = (
+            robot.latency_steps if latency is None else int(rng.integers(latency[0], latency[1] + 1))
+        )
+        self.act_noise_N[i] = draw(rand.actuation_noise, robot.actuation_noise)
+        self.slip_N[i] = draw(rand.slip, robot.slip)
+        self.speed_N[i] = draw(rand.speed_scale, 1.0)
 
     @property
     def world(self):
@@ -239,6 +287,9 @@ class NavSim:
             self.layouts[i] = layout
             self.x[i], self.y[i], self.yaw[i] = sx, sy, (syaw + math.pi) % (2 * math.pi) - math.pi
             self.goal_x[i], self.goal_y[i] = gx, gy
+            if self.config.randomize.active:  # after the episode's draws: the same episodes, another robot
+                self._draw_conditions(int(i), rng)
+            self.past_v_NL[i] = self.past_w_NL[i] = 0.0
             self.last_v[i] = self.last_w[i] = 0.0
             self.path_m[i] = 0.0
             self.steps[i] = 0
@@ -265,7 +316,7 @@ class NavSim:
         v_N, w_N = self.actions.commands(actions)
         if len(v_N) != self.n:
             raise ValueError(f"expected {self.n} actions, got {len(v_N)}")
-        collided = self._move(v_N, w_N)
+        collided = self._move(*self._applied(v_N, w_N)) if self._drive_perturbed else self._move(v_N, w_N)
         self.steps += 1
         w_prev_N = self.last_w
         self.last_v, self.last_w = v_N, w_N
@@ -303,6 +354,26 @@ class NavSim:
             info["world"] = self.world_N.copy()  # the index in worlds of each robot's episode's world
         return self._observe(None), r, terminated, truncated, info
 
+    def _applied(self, v_N: np.ndarray, w_N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """What the drive does with the commands: the command of ``latency_N`` steps ago,
+        within the robot's real speed limits, less the slip, with actuation noise."""
+        if self.past_v_NL.shape[1]:
+            v_hist = np.concatenate([v_N[:, None], self.past_v_NL], axis=1)  # [:, k]: k steps ago
+            w_hist = np.concatenate([w_N[:, None], self.past_w_NL], axis=1)
+            rows = np.arange(self.n)
+            v_N, w_N = v_hist[rows, self.latency_N], w_hist[rows, self.latency_N]
+            self.past_v_NL, self.past_w_NL = v_hist[:, :-1], w_hist[:, :-1]
+        robot = self.config.robot
+        v_N = np.clip(v_N, self.speed_N * robot.v_min_mps, self.speed_N * robot.v_max_mps)
+        w_N = np.clip(w_N, -self.speed_N * robot.omega_max_radps, self.speed_N * robot.omega_max_radps)
+        kept = 1.0 - self.slip_N
+        v_N, w_N = v_N * kept, w_N * kept
+        for i in np.flatnonzero(self.act_noise_N > 0):
+            n_v, n_w = self.rngs[i].normal(0.0, self.act_noise_N[i], size=2)
+            v_N[i] *= 1.0 + n_v
+            w_N[i] *= 1.0 + n_w
+        return v_N, w_N
+
     def _move(self, v_N: np.ndarray, w_N: np.ndarray) -> np.ndarray:
         """Drive every robot for one control period, in sub-steps; a robot stops where it
         first touches something. Returns which robots collided (N,)."""
@@ -333,12 +404,19 @@ class NavSim:
             self.origin_N2[sel, 1] + self.y[sel],
             self.yaw[sel],
             SCAN_HEIGHT_M,
+            self.jitter_NB[sel] if self._jitter else None,
         )
         true = self.bullet.cast_rays(origins, ends).reshape(-1, self.config.lidar.n_beams)
         true *= self.lidar.max_range_m
         self.true_ranges_NB[sel] = true
         for row, i in enumerate(range(self.n) if idx is None else idx.tolist()):
-            self.ranges_NB[i] = self.lidar.measure(true[row], self.rngs[i])
+            self.ranges_NB[i] = self.lidar.measure(
+                true[row],
+                self.rngs[i],
+                noise_std_m=self.noise_N[i],
+                dropout_prob=self.dropout_N[i],
+                bias_m=self.bias_N[i],
+            )
 
     def _observe(self, idx: np.ndarray | None) -> np.ndarray:
         """Observations (len(idx), O) of robots idx (None: all), laid out as ``obs_layout``."""
@@ -375,7 +453,19 @@ class NavSim:
         "true_ranges_NB",
         "world_N",
         "origin_N2",
+        "noise_N",
+        "dropout_N",
+        "bias_N",
+        "jitter_NB",
+        "latency_N",
+        "act_noise_N",
+        "slip_N",
+        "speed_N",
+        "past_v_NL",
+        "past_w_NL",
     )
+    """The arrays :meth:`state` saves; a state saved before some of them existed (an older
+    navrl) leaves those as a fresh engine has them: one world, no imperfections drawn."""
 
     def state(self) -> dict[str, Any]:
         """Everything needed to continue exactly: poses, goals, layouts, counters, sensor
@@ -400,10 +490,7 @@ class NavSim:
     def load_state(self, state: dict[str, Any]) -> None:
         """Continue from :meth:`state` of a NavSim built with the same config."""
         check_robots(state, self.n, self.world_label)
-        state = {**state}
-        state.setdefault("world_N", np.zeros(self.n, dtype=np.int64))  # saved before mixes: one world
-        state.setdefault("origin_N2", self.tile_origins_NK2[:, 0])
-        restore_arrays(self, state, self._ARRAYS)
+        restore_arrays(self, state, [name for name in self._ARRAYS if name in state])
         for i, (lay, rng_state) in enumerate(zip(state["layouts"], state["rngs"], strict=True)):
             layout = Layout(
                 np.asarray(lay["box_xy"], dtype=np.float64).reshape(-1, 2),

@@ -111,11 +111,19 @@ class Lidar:
         self.max_range_m = lidar.max_range_m
 
     def rays(
-        self, x_N: np.ndarray, y_N: np.ndarray, yaw_N: np.ndarray, z: float
+        self,
+        x_N: np.ndarray,
+        y_N: np.ndarray,
+        yaw_N: np.ndarray,
+        z: float,
+        jitter_NB: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Ray origins and ends, each (N·B, 3), robot-major (all of robot 0's beams first)."""
+        """Ray origins and ends, each (N·B, 3), robot-major (all of robot 0's beams first);
+        ``jitter_NB``: each robot's beam angle errors (rad), added to the beams' angles."""
         n, b = len(x_N), len(self.angles_B)
         theta_NB = yaw_N[:, None] + self.angles_B
+        if jitter_NB is not None:
+            theta_NB = theta_NB + jitter_NB
         origins = np.empty((n, b, 3))
         origins[..., 0] = x_N[:, None]
         origins[..., 1] = y_N[:, None]
@@ -127,13 +135,29 @@ class Lidar:
         ends += origins
         return origins.reshape(-1, 3), ends.reshape(-1, 3)
 
-    def measure(self, true_B: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """What the sensor reports for one robot's true ranges: noise, dropouts, clipping."""
+    def measure(
+        self,
+        true_B: np.ndarray,
+        rng: np.random.Generator,
+        *,
+        noise_std_m: float | None = None,
+        dropout_prob: float | None = None,
+        bias_m: float | None = None,
+    ) -> np.ndarray:
+        """What the sensor reports for one robot's true ranges: a bias on the beams that hit
+        something, noise, dropouts, clipping. The figures default to the sensor's config; a
+        robot's own (domain randomisation) replace them."""
+        cfg = self.config
+        noise = cfg.noise_std_m if noise_std_m is None else noise_std_m
+        dropout = cfg.dropout_prob if dropout_prob is None else dropout_prob
+        bias = cfg.range_bias_m if bias_m is None else bias_m
         ranges = true_B
-        if self.config.noise_std_m > 0:
-            ranges = ranges + rng.normal(0.0, self.config.noise_std_m, size=ranges.shape)
-        if self.config.dropout_prob > 0:
-            ranges = np.where(rng.random(ranges.shape) < self.config.dropout_prob, self.max_range_m, ranges)
+        if bias:
+            ranges = np.where(ranges < self.max_range_m, ranges + bias, ranges)
+        if noise > 0:
+            ranges = ranges + rng.normal(0.0, noise, size=ranges.shape)
+        if dropout > 0:
+            ranges = np.where(rng.random(ranges.shape) < dropout, self.max_range_m, ranges)
         return np.minimum(np.maximum(ranges, 0.0), self.max_range_m)
 
 

@@ -8,6 +8,7 @@ transaction begins.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -61,6 +62,7 @@ def _evaluation_dc(row: models.Evaluation) -> Evaluation:
         spl=row.spl,
         navrl_version=row.navrl_version,
         task_metrics=row.task_metrics if isinstance(row.task_metrics, dict) else {},
+        conditions=row.conditions if isinstance(row.conditions, dict) else None,
     )
 
 
@@ -119,6 +121,7 @@ def new_evaluation(
     deterministic: bool,
     checkpoint: CheckpointRef | None,
     task_metrics: Mapping[str, Any] | None = None,
+    conditions: Mapping[str, Any] | None = None,
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """The checked arguments of :meth:`Store.add_evaluation` — the outcome ``rates`` (checked
     against the episodes' outcomes) and the other ``summary`` figures by column name — as the
@@ -143,8 +146,25 @@ def new_evaluation(
         **checked_rates,
         **figures,
         "task_metrics": _task_metrics(task_metrics),
+        "conditions": _conditions(conditions),
     }
     return columns, rows
+
+
+def _conditions(conditions: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """An evaluation's conditions as JSON: a name of at most 64 characters and plain settings."""
+    if conditions is None:
+        return None
+    if not isinstance(conditions, Mapping) or set(conditions) != {"name", "settings"}:
+        raise StoreValueError("conditions must be {'name': ..., 'settings': {...}}")
+    settings = conditions["settings"]
+    if not isinstance(settings, Mapping):
+        raise StoreValueError("conditions: settings must be a mapping of setting -> value")
+    try:
+        json.dumps(dict(settings), allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise StoreValueError(f"conditions: settings must be plain finite JSON values ({exc})") from None
+    return {"name": _as_text(conditions["name"], "conditions name", 64), "settings": dict(settings)}
 
 
 def _task_metrics(metrics: Mapping[str, Any] | None) -> dict[str, float | None] | None:

@@ -248,6 +248,9 @@ class Evaluation(Base):
     navrl_version: Mapped[str] = mapped_column(String(64))
     task_metrics: Mapped[dict[str, Any] | None] = mapped_column(StoredJSON(), nullable=True)
     """Figures only one task has (name -> number), e.g. the swing-up's ``mean_abs_force_n``."""
+    conditions: Mapped[dict[str, Any] | None] = mapped_column(StoredJSON(), nullable=True)
+    """What the evaluation changed from the run's settings (``{"name": ..., "settings": {key:
+    value}}``, a robustness perturbation); null: the run's own settings."""
 
 
 class EvaluationEpisode(Base):

@@ -140,6 +140,9 @@ class Evaluation:
     task_metrics: dict[str, float] = field(default_factory=dict)
     """Figures only the run's task has (name -> number): the swing-up's time to upright and
     mean |force|; empty for navigation."""
+    conditions: dict[str, Any] | None = None
+    """What it changed from the run's settings: ``{"name": "10% dropout", "settings":
+    {"sim.lidar.dropout_prob": 0.1}}`` (`navrl eval --robustness`); None: the run's own."""
 
 
 SchemaState = Literal["current", "behind", "ahead", "unknown", "empty", "missing"]

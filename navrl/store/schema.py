@@ -15,7 +15,7 @@ from navrl.store.records import SchemaStatus
 from navrl.store.urls import STORE_ENV, display_url, resolve_store_url, sqlite_path
 
 #: The schema revision this navrl reads and writes: the head of ``migrations/versions``.
-SCHEMA_REVISION = "0003"
+SCHEMA_REVISION = "0004"
 #: Where the Alembic environment and revisions live (shipped inside the package).
 MIGRATIONS_DIR = Path(__file__).with_name("migrations")
 

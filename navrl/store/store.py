@@ -432,12 +432,14 @@ class Store:
         spl: float,
         checkpoint: CheckpointRef | None = None,
         task_metrics: Mapping[str, float] | None = None,
+        conditions: Mapping[str, Any] | None = None,
     ) -> Evaluation:
         """Store an evaluation of a run's policy at training ``step`` with its per-episode rows.
 
         The summary is computed by the evaluator; the store checks that the outcome rates
         agree with the episodes' outcomes and that every figure is finite (``task_metrics``:
-        finite, or NaN for "not reached", stored as null).
+        finite, or NaN for "not reached", stored as null; ``conditions``: what the evaluation
+        changed from the run's settings, see :attr:`Evaluation.conditions`).
         """
         columns, rows = evaluations.new_evaluation(
             episodes,
@@ -454,6 +456,7 @@ class Store:
             deterministic=deterministic,
             checkpoint=checkpoint,
             task_metrics=task_metrics,
+            conditions=conditions,
         )
         return self._write(lambda s: evaluations.add_evaluation(s, self._run_id_in(s, ref), columns, rows))
 
