@@ -334,8 +334,9 @@ def _score_run(store: Store, run: Run, metric: str) -> dict[str, Any]:
     evaluations = store.list_evaluations(run.id)
     periodic = [e for e in evaluations if e.eval_seed >= VALIDATION_SEED_OFFSET]
     # The world's name as evaluations store it (a run made from a world file stores the file's
-    # path as its world): periodic evaluations always run in the run's own world.
-    own = periodic[0].world if periodic else run.world
+    # path as its world), from the last periodic evaluation: with a curriculum, the run's task is
+    # its last stage's.
+    own = periodic[-1].world if periodic else run.world
     periodic = [e for e in periodic if e.world == own]
     tests = [e for e in evaluations if is_test(e) and e.world == own]
     wall = store.metric_history(run.id, "time/wall_s")

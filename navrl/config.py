@@ -1153,6 +1153,48 @@ class QLearningConfig:
 # A training run
 # ---------------------------------------------------------------------------------------
 
+MAX_STAGES = 8
+"""Most stages a curriculum has (the robots of stage s are seeded s · MAX_ENVS above stage 0's,
+inside the run's block of training seeds)."""
+
+
+@dataclass(frozen=True)
+class CurriculumStage:
+    """One stage of a curriculum: settings of the task for this stage, and when it ends."""
+
+    settings: tuple[str, ...] = ()
+    """The stage's task as `--set` overrides of the run's sim settings, e.g. ["sim.world=empty",
+    "sim.task.min_goal_distance_m=1.0"]; none: the run's own."""
+    until_success: float | None = None
+    """Promote once the validation success, pooled over the stage's last `window` periodic
+    evaluations, reaches this (none: only the step budget ends the stage)."""
+    window: int = 2
+    """Periodic evaluations pooled by until_success."""
+    max_steps: int | None = None
+    """Promote after this many env steps in the stage at the latest (none: no budget)."""
+
+    def __post_init__(self) -> None:
+        require(
+            self.until_success is None or 0 < self.until_success <= 1,
+            "until_success",
+            f"must be in (0, 1] or none, got {self.until_success}",
+        )
+        require(1 <= self.window <= 100, "window", f"must be in 1..100, got {self.window}")
+        require(
+            self.max_steps is None or self.max_steps > 0,
+            "max_steps",
+            f"must be > 0 or none, got {self.max_steps}",
+        )
+        for item in self.settings:
+            key = item.partition("=")[0].strip()
+            require("=" in item, "settings", f"{item!r} is not key=value")
+            require(
+                key.startswith("sim."),
+                "settings",
+                f"{key}: a stage changes the task (sim.* settings); the learner's settings stay the run's",
+            )
+
+
 MAX_RUN_SEED = 99_999
 """Run seeds are 0..99,999: training env seeds (seed · 10,000 + robot) stay below every eval seed."""
 
@@ -1188,6 +1230,10 @@ class TrainConfig:
     evaluations, reaches this (none: always train all steps)."""
     stop_window: int = 2
     """Periodic evaluations pooled by stop_at_success."""
+    curriculum: tuple[CurriculumStage, ...] = ()
+    """Ordered stages of the task (TOML: [[train.curriculum]] tables), each with its settings
+    and its promotion rule; the last stage is the run's task and lasts to the end. None: one
+    task throughout."""
 
     def __post_init__(self) -> None:
         for name in (
@@ -1215,6 +1261,17 @@ class TrainConfig:
             f"must be in (0, 1] or none, got {self.stop_at_success}",
         )
         require(self.stop_window >= 1, "stop_window", f"must be >= 1, got {self.stop_window}")
+        require(
+            len(self.curriculum) <= MAX_STAGES,
+            "curriculum",
+            f"has {len(self.curriculum)} stages; at most {MAX_STAGES}",
+        )
+        for k, stage in enumerate(self.curriculum[:-1]):
+            require(
+                stage.until_success is not None or stage.max_steps is not None,
+                f"curriculum[{k}]",
+                "never ends: give it until_success or max_steps (only the last stage lasts to the end)",
+            )
 
 
 @dataclass(frozen=True)
@@ -1404,14 +1461,25 @@ class RunConfig:
 
     @property
     def task(self) -> SimConfig | SwingUpConfig:
-        """The settings of the run's task: ``sim`` (nav) or ``swingup``."""
-        return self.sim if self.env == "nav" else self.swingup
+        """The settings of the run's task: ``sim`` (nav; with a curriculum, its last stage's) or
+        ``swingup``. What evaluation, export and pictures use."""
+        if self.env != "nav":
+            return self.swingup
+        return self.stage_task(len(self.train.curriculum) - 1) if self.train.curriculum else self.sim
+
+    def stage_task(self, stage: int) -> SimConfig:
+        """The navigation settings of curriculum stage ``stage``: the run's sim with the stage's
+        settings applied."""
+        if not self.train.curriculum:
+            return self.sim
+        settings = self.train.curriculum[stage].settings
+        return apply_overrides(self, settings).sim if settings else self.sim
 
     @property
     def world(self) -> str:
         """What the run's episodes happen in: the navigation world (a mix's worlds joined by
-        commas), or 'swingup'."""
-        return self.sim.world_label if self.env == "nav" else "swingup"
+        commas; with a curriculum, the last stage's), or 'swingup'."""
+        return self.task.world_label if self.env == "nav" else "swingup"
 
 
 #: The sections only one task reads; set for the other task, they are an error, not ignored.

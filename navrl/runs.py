@@ -10,10 +10,11 @@ raises).
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable
 from contextlib import suppress
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from navrl.errors import NavrlError
 from navrl.store import Run, RunOwnedError, Store, resolve_store_url
@@ -115,31 +116,61 @@ def init_options(init_from: str | None) -> list[tuple[str, str]]:
 
 
 def _checked_nav(cfg):
-    """A navigation config checked against its world, the machine and the mirror (a world
-    file's path made absolute, for commands run elsewhere)."""
+    """A navigation config checked against its worlds, the machine and the mirror, stage by
+    stage with a curriculum (a world file's path made absolute, for commands run elsewhere)."""
+    from dataclasses import replace
+
     from navrl.checkpoints import check_memory
     from navrl.config import apply_overrides
     from navrl.sim.robot import ObsLayout
+
+    cfg = apply_overrides(cfg, _checked_sim(cfg.sim, cfg.train.mirror)) if not cfg.train.curriculum else cfg
+    check_memory(cfg, ObsLayout.of(cfg.sim).size)
+    stages = []
+    for k, stage in enumerate(cfg.train.curriculum):
+        where = f"train.curriculum[{k}]"
+        try:
+            sim = cfg.stage_task(k)
+            fixes = _checked_sim(sim, cfg.train.mirror)
+        except NavrlError as exc:
+            raise NavrlError(f"{where}: {exc}") from None
+        if (
+            ObsLayout.of(sim).size != ObsLayout.of(cfg.sim).size
+            or sim.action != cfg.sim.action
+            or (sim.action == "discrete" and len(sim.discrete_actions) != len(cfg.sim.discrete_actions))
+        ):
+            raise NavrlError(
+                f"{where}: changes the observation or action shapes (sim.lidar.n_beams, "
+                "sim.observation.last_command, sim.discrete_actions); one network learns every stage"
+            )
+        kept = [item for item in stage.settings if item.partition("=")[0].strip() not in fixes]
+        made = [
+            f"{key}={value if isinstance(value, str) else json.dumps(value)}" for key, value in fixes.items()
+        ]
+        stages.append(replace(stage, settings=(*kept, *made)))
+    if stages:
+        cfg = replace(cfg, train=replace(cfg.train, curriculum=tuple(stages)))
+    return cfg
+
+
+def _checked_sim(sim, mirror: bool) -> dict[str, Any]:
+    """Check one navigation task (its worlds exist and fit the task; its mirror, when the run
+    learns from mirror images); the settings that make its world files' paths absolute."""
+    from navrl.sim.robot import mirror_symmetry
     from navrl.sim.task import check_task_fits
     from navrl.sim.worlds import WORLDS, get_world
 
-    # A world that is unknown, or too small for the task, fails before the run is stored;
-    # so does a mirror the sensor or the action table cannot have.
-    mix = cfg.sim.mix
+    mix = sim.mix
     for name, _ in mix:
-        check_task_fits(cfg.sim, get_world(name))
-    check_memory(cfg, ObsLayout.of(cfg.sim).size)
-    if cfg.train.mirror:
-        from navrl.sim.robot import mirror_symmetry
-
-        mirror_symmetry(cfg.sim)
+        check_task_fits(sim, get_world(name))
+    if mirror:
+        mirror_symmetry(sim)
     resolved = [(name if name in WORLDS else str(Path(name).resolve()), weight) for name, weight in mix]
-    if resolved != list(mix):
-        if cfg.sim.worlds:
-            cfg = apply_overrides(cfg, {"sim.worlds": [list(pair) for pair in resolved]})
-        else:
-            cfg = apply_overrides(cfg, {"sim.world": ",".join(name for name, _ in resolved)})
-    return cfg
+    if resolved == list(mix):
+        return {}
+    if sim.worlds:
+        return {"sim.worlds": [list(pair) for pair in resolved]}
+    return {"sim.world": ",".join(name for name, _ in resolved)}
 
 
 def start_training(store: Store, run: Run, *, resume: bool, steps: int | None = None) -> Trainer:

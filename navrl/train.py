@@ -29,6 +29,7 @@ from navrl.checkpoints import (
     to_arrays,
     to_tensors,
 )
+from navrl.config import MAX_ENVS
 from navrl.errors import NavrlError
 from navrl.evaluate import EvalResult, Evaluator, train_seed, validation_seed
 from navrl.finetune import start_from_source
@@ -39,6 +40,9 @@ from navrl.sim.robot import mirror_symmetry
 from navrl.sim.tasks import make_vec_env
 from navrl.stopping import StopFlag
 from navrl.store import LEASE_RENEW_S, Checkpoint, Run, Store
+
+MAX_STAGE_WINDOW = 100
+"""Validation results of a stage kept for its promotion rule (its window is at most this)."""
 
 
 def greedy_policy(learner: Learner) -> Callable[[np.ndarray], np.ndarray]:
@@ -134,6 +138,14 @@ class LoopState:
     window: Window = field(default_factory=Window)
     episode_return_N: np.ndarray = field(default_factory=lambda: np.zeros(0))
     episode_length_N: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    stage: int = 0
+    """The curriculum stage being trained (0 without a curriculum)."""
+    stage_start: int = 0
+    """The step the stage began at."""
+    stage_success: list[float] = field(default_factory=list)
+    """Validation success rates of the stage's periodic evaluations, oldest first."""
+    promote: bool = False
+    """The stage's rule is met: the next step is its last, then the next stage begins."""
 
     def state(self) -> dict[str, Any]:
         return {
@@ -149,6 +161,10 @@ class LoopState:
             "window": self.window.state(),
             "episode_return_N": self.episode_return_N.copy(),
             "episode_length_N": self.episode_length_N.copy(),
+            "stage": self.stage,
+            "stage_start": self.stage_start,
+            "stage_success": list(self.stage_success),
+            "promote": self.promote,
         }
 
     @classmethod
@@ -178,6 +194,10 @@ class LoopState:
             ),
             episode_return_N=np.asarray(s["episode_return_N"], dtype=np.float64),
             episode_length_N=np.asarray(s["episode_length_N"], dtype=np.int64),
+            stage=int(s.get("stage", 0)),
+            stage_start=int(s.get("stage_start", 0)),
+            stage_success=[float(v) for v in s.get("stage_success", [])],
+            promote=bool(s.get("promote", False)),
         )
 
 
@@ -193,6 +213,8 @@ class Progress:
     episodes: int
     sps: float
     last_success: float | None
+    stage: str | None = None
+    """The curriculum stage as "k/K" (None without a curriculum)."""
 
 
 @dataclass(frozen=True)
@@ -219,12 +241,13 @@ class Trainer:
         self.on_progress = on_progress
         torch.set_num_threads(self.cfg.train.torch_threads)
         self.algorithm = algorithm(self.cfg.algo)
-        self.env = make_vec_env(self.cfg.task, 1 if self.algorithm.plans else self.cfg.train.envs)
+        self.stages = len(self.cfg.train.curriculum)
+        self.env = make_vec_env(self._task(0), 1 if self.algorithm.plans else self.cfg.train.envs)
         mirror = Mirror(**mirror_symmetry(self.cfg.sim)) if self.cfg.train.mirror else None
         self.learner = make_learner(
             self.cfg, self.env.single_observation_space, self.env.single_action_space, mirror=mirror
         )
-        self.evaluator = Evaluator(self.cfg.task)
+        self.evaluator = Evaluator(self._task(0))
         self.loop = LoopState()
         self.obs = np.zeros(0)
         self._logger = store.metric_logger(run.id, flush_every=5000)
@@ -247,8 +270,10 @@ class Trainer:
         if state.get("format") != "navrl-train-1":
             raise NavrlError(f"checkpoint {checkpoint.id} is not a navrl training state")
         self.learner.load_state(state["learner"])
-        self.obs = self.env.load_state(to_arrays(state["env"]))
         self.loop = LoopState.from_state(to_arrays(state["loop"]))
+        if self.loop.stage:  # the engine of the stage the checkpoint was in
+            self._build_stage(self.loop.stage)
+        self.obs = self.env.load_state(to_arrays(state["env"]))
         set_global_rng_state(state["rng"])
         self._saved_step = checkpoint.step
 
@@ -265,20 +290,70 @@ class Trainer:
             episode_length_N=np.zeros(n, dtype=np.int64),
         )
 
+    # -- the curriculum ------------------------------------------------------------------------
+
+    def _task(self, stage: int):
+        """The task settings of curriculum stage ``stage`` (the run's task without a curriculum)."""
+        return self.cfg.stage_task(stage) if self.stages else self.cfg.task
+
+    def _build_stage(self, stage: int) -> None:
+        """The engine and the evaluator of stage ``stage`` in place of the current ones."""
+        self.env.close()
+        self.evaluator.close()
+        self.env = make_vec_env(self._task(stage), self.cfg.train.envs)
+        self.evaluator = Evaluator(self._task(stage))
+
+    def _final_stage(self) -> bool:
+        return self.loop.stage >= self.stages - 1
+
+    def _enter_next_stage(self) -> None:
+        """Promotion: the next stage's engine, its robots seeded apart from every earlier stage's."""
+        loop = self.loop
+        loop.stage += 1
+        loop.stage_start, loop.stage_success, loop.promote = loop.step, [], False
+        loop.recent_success = []  # the stopping rule pools the last stage's evaluations only
+        self._build_stage(loop.stage)
+        self.obs, _ = self.env.reset(seed=train_seed(self.cfg.train.seed) + loop.stage * MAX_ENVS)
+        loop.episode_return_N[:] = 0.0
+        loop.episode_length_N[:] = 0
+
+    def _check_promotion(self) -> None:
+        """Set ``promote`` once the stage's rule is met: its step budget spent, or its validation
+        success pooled over its last ``window`` evaluations at ``until_success``."""
+        loop = self.loop
+        if not self.stages or self._final_stage() or loop.promote:
+            return
+        stage = self.cfg.train.curriculum[loop.stage]
+        spent = stage.max_steps is not None and loop.step - loop.stage_start >= stage.max_steps
+        recent = loop.stage_success[-stage.window :]
+        passed = (
+            stage.until_success is not None
+            and len(recent) >= stage.window
+            and sum(recent) / len(recent) >= stage.until_success - 1e-9
+        )
+        loop.promote = spent or passed
+
     # -- pieces of the loop ---------------------------------------------------------------
 
     def _collect(self) -> None:
-        """One env step of every robot, recorded in the learner and the episode counters."""
+        """One env step of every robot, recorded in the learner and the episode counters; the
+        last step of a curriculum stage cuts every episode (a truncation: the targets still
+        bootstrap) and moves to the next stage."""
         loop, learner = self.loop, self.learner
         action = learner.act(self.obs, explore=True)
         next_obs, reward, terminated, truncated, info = self.env.step(action)
         done = terminated | truncated
         final_obs = np.where(done[:, None], info["final_obs"], next_obs) if done.any() else next_obs
-        learner.observe(self.obs, action, reward, final_obs, terminated, truncated)
+        cut = loop.promote
+        learner.observe(self.obs, action, reward, final_obs, terminated, truncated | cut)
         self.obs = next_obs
         loop.step += len(reward)
         loop.episode_return_N += reward
         loop.episode_length_N += 1
+        if cut:  # the episodes the stage cuts are not counted: they did not end
+            loop.window.add_diagnostics(learner.update())
+            self._enter_next_stage()
+            return
         for i in np.flatnonzero(done):
             w = loop.window
             w.episodes += 1
@@ -302,6 +377,8 @@ class Trainer:
         elapsed = time.perf_counter() - wall
         rows["time/sps"] = (loop.step - step0) / elapsed if elapsed > 0 else 0.0
         rows["time/wall_s"] = elapsed
+        if self.stages:
+            rows["curriculum/stage"] = float(loop.stage + 1)
         self._logger.log(loop.step, rows)
         loop.window = Window()
 
@@ -314,6 +391,7 @@ class Trainer:
         loop.last_eval_step = loop.step
         loop.last_success = result.rates["success"]
         loop.recent_success = [*loop.recent_success, loop.last_success][-cfg.stop_window :]
+        loop.stage_success = [*loop.stage_success, loop.last_success][-MAX_STAGE_WINDOW:]
         rows = {f"eval/{k}": float(v) for k, v in result.summary().items() if isinstance(v, float)}
         for world, part in result.per_world.items():  # a mix of worlds: each world's figures too
             rows |= {f"eval/{world}/{k}": float(v) for k, v in part.summary().items() if isinstance(v, float)}
@@ -321,7 +399,7 @@ class Trainer:
         self._logger.flush()
         self.store.add_evaluation(self.run.id, step=loop.step, episodes=result.episodes, **result.summary())
         score = (result.rates["success"], result.mean_return)
-        if score > loop.best:
+        if score > loop.best and self._final_stage():  # the best policy for the run's own task
             loop.best = score
             self.store.save_checkpoint(
                 self.run.id,
@@ -372,6 +450,7 @@ class Trainer:
                         self.run.id, "interrupted", loop.step, None, time.perf_counter() - started
                     )
                 self._collect()
+                self._check_promotion()
                 if loop.step >= loop.next_log:
                     self._log_window(window_start)
                     window_start = (time.perf_counter(), loop.step)
@@ -379,6 +458,7 @@ class Trainer:
                 if loop.step >= loop.next_eval:
                     result = self._evaluate()
                     loop.next_eval += cfg.eval_every
+                    self._check_promotion()
                     if self.validated():
                         stopped_early = True
                         break
@@ -463,7 +543,7 @@ class Trainer:
         """The stopping rule: the validation success pooled over the last ``train.stop_window``
         periodic evaluations (all of the same size) reaches ``train.stop_at_success``."""
         cfg, recent = self.cfg.train, self.loop.recent_success
-        if cfg.stop_at_success is None or len(recent) < cfg.stop_window:
+        if cfg.stop_at_success is None or len(recent) < cfg.stop_window or not self._final_stage():
             return False
         return sum(recent) / len(recent) >= cfg.stop_at_success - 1e-9
 
@@ -471,7 +551,8 @@ class Trainer:
         wall, step0 = window_start
         elapsed = time.perf_counter() - wall
         sps = (self.loop.step - step0) / elapsed if elapsed > 0 else 0.0
-        return Progress(self.loop.step, total, self.loop.episodes, sps, self.loop.last_success)
+        stage = f"{self.loop.stage + 1}/{self.stages}" if self.stages else None
+        return Progress(self.loop.step, total, self.loop.episodes, sps, self.loop.last_success, stage)
 
     def close(self) -> None:
         self.env.close()

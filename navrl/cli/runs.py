@@ -90,6 +90,7 @@ def runs_show(run_ref: RunArg, store: StoreOpt = None, as_json: JsonOpt = False)
         evaluations = st.list_evaluations(run.id)
         curve = st.metric_history(run.id, "eval/success_rate")
         returns = st.metric_history(run.id, "train/episode_return")
+        stages = st.metric_history(run.id, "curriculum/stage")
         source = _source_run(st, run)
     if as_json:
         print_json(
@@ -121,7 +122,7 @@ def runs_show(run_ref: RunArg, store: StoreOpt = None, as_json: JsonOpt = False)
             }
         )
         return
-    print_run(run, checkpoints, evaluations, curve, returns, source)
+    print_run(run, checkpoints, evaluations, curve, returns, source, stages)
 
 
 @runs_app.command("delete")

@@ -281,12 +281,14 @@ def warn_damaged(runs) -> None:
             )
 
 
-def print_run(run, checkpoints, evaluations, curve, returns, source=None) -> None:
+def print_run(run, checkpoints, evaluations, curve, returns, source=None, stages=None) -> None:
     """`navrl runs show`: the run, the settings that differ from the defaults, its checkpoints,
     its last evaluation and sparklines of its learning curve; ``source``: the run it started
     from (fine-tuning), None when it started fresh or that run is gone."""
     from navrl.compare import run_settings
     from navrl.config import ENV_ALGORITHMS, flatten, task_defaults, to_dict
+
+    curriculum = (run.config.get("train") or {}).get("curriculum") or []
 
     console.print(
         f"run [bold]{run.id}[/] [bold]{escape(run.name)}[/]: {run.algo} in {escape(run.world)}, "
@@ -304,6 +306,17 @@ def print_run(run, checkpoints, evaluations, curve, returns, source=None) -> Non
             + (" with its replay" if init.get("replay") else ""),
             highlight=False,
         )
+    if curriculum:
+        if stages is not None and stages.values:
+            stage = int(stages.values[-1])
+            since = next(step for step, v in zip(stages.steps, stages.values, strict=True) if int(v) == stage)
+            where = f"in stage {stage} of {len(curriculum)} (logged from step {since:,})"
+        else:
+            where = f"of {len(curriculum)} stages, not started"
+        rules = "; ".join(
+            f"{k + 1}: {' '.join(s.get('settings') or ['(the run’s own)'])}" for k, s in enumerate(curriculum)
+        )
+        console.print(f"curriculum {where} — {escape(rules)}", highlight=False)
     env = run.config.get("env", "nav")  # the defaults of the run's own task
     defaults = flatten(to_dict(task_defaults(env if env in ENV_ALGORITHMS else "nav", run.algo)))
     changed = {k: v for k, v in run_settings(run).items() if defaults.get(k) != v}
@@ -479,7 +492,8 @@ def training_progress(run, completed: int, *, quiet: bool):
 
     def show(p) -> None:
         success = "-" if p.last_success is None else f"{p.last_success:.0%}"
-        bar.update(task, completed=p.step, sps=p.sps, success=success)
+        name = run.name if p.stage is None else f"{run.name} (stage {p.stage})"
+        bar.update(task, completed=p.step, sps=p.sps, success=success, description=name)
 
     return bar, show
 
