@@ -6,8 +6,8 @@ For each seed S it runs, through the CLI as a user would (defaults everywhere, D
 ``--algo``):
 
 - ``boxes-S``:   ``navrl train --seed S`` (the default world), the source policy;
-- ``scratch-S``: ``navrl train --world W --seed S``, training in W from scratch;
-- ``ft-S``:      ``navrl train --world W --seed S --init-from boxes-S`` (its last checkpoint,
+- ``scratch-W-S``: ``navrl train --world W --seed S``, training in W from scratch;
+- ``ft-W-S``:      ``navrl train --world W --seed S --init-from boxes-S`` (its last checkpoint,
   every network; ``--replay`` adds ``--init-replay``): the same settings, started from the
   source's weights;
 
@@ -69,9 +69,15 @@ def main() -> None:
         navrl(args.store, "db", "upgrade")
     phases = [
         [(f"boxes-{s}", [*algo, "--seed", str(s)]) for s in args.seeds]
-        + [(f"scratch-{s}", [*algo, "--world", args.world, "--seed", str(s)]) for s in args.seeds],
+        + [
+            (f"scratch-{args.world}-{s}", [*algo, "--world", args.world, "--seed", str(s)])
+            for s in args.seeds
+        ],
         [
-            (f"ft-{s}", [*algo, "--world", args.world, "--seed", str(s), "--init-from", f"boxes-{s}", *tune])
+            (
+                f"ft-{args.world}-{s}",
+                [*algo, "--world", args.world, "--seed", str(s), "--init-from", f"boxes-{s}", *tune],
+            )
             for s in args.seeds
         ],
     ]
@@ -82,7 +88,8 @@ def main() -> None:
             for line in pool.map(lambda job: train_and_test(args.store, *job, 200), todo):
                 print(line, flush=True)
 
-    curves = {(name, s): curve(args.store, f"{name}-{s}") for name in ("scratch", "ft") for s in args.seeds}
+    run = {(name, s): f"{name}-{args.world}-{s}" for name in ("scratch", "ft") for s in args.seeds}
+    curves = {key: curve(args.store, name) for key, name in run.items()}
     target = args.target
     if target is None:
         target = statistics.median(max(curves["scratch", s].values()) for s in args.seeds)
@@ -106,7 +113,7 @@ def main() -> None:
             at = first_at(curves[name, s], target)
             reached[name].append(float("inf") if at is None else at)
             cells.append("never" if at is None else f"{at:,}")
-        tests = [test_success(args.store, f"{name}-{s}") for name in ("scratch", "ft")]
+        tests = [test_success(args.store, run[name, s]) for name in ("scratch", "ft")]
         zero = test_success(args.store, f"boxes-{s}", args.world)
         print(f"| {s} | {zero:.1%} | {cells[0]} | {cells[1]} | {tests[0]:.1%} | {tests[1]:.1%} |")
     scratch, tuned = (statistics.median(reached[n]) for n in ("scratch", "ft"))
