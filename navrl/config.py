@@ -22,6 +22,7 @@ import types
 import typing
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, TypeVar
 
 from navrl.errors import ConfigError, require
@@ -405,6 +406,13 @@ class ObservationConfig:
     last_command: bool = True
     """Append the last command (v / v_max, ω / ω_max). The simulated robot is kinematic, so it
     does not change what happens next."""
+    history: int = 1
+    """Frames the policy sees: the current one and the history - 1 before it (each frame the
+    scan, the goal's distance and bearing and the last command; newest first). More than 1 is
+    memory for a mapless policy, e.g. to leave a dead end it has seen."""
+
+    def __post_init__(self) -> None:
+        require(1 <= self.history <= 16, "history", f"must be in 1..16, got {self.history}")
 
 
 @dataclass(frozen=True)
@@ -1504,19 +1512,31 @@ def _deep_update(base: dict[str, Any], overlay: Mapping[str, Any]) -> dict[str, 
     return base
 
 
+SHIPPED_CONFIGS = Path(__file__).parent / "configs"
+"""The config files navrl ships (``--config generalist.toml`` finds them by their bare name
+when no such file is in the working folder)."""
+
+
+def shipped_configs() -> list[str]:
+    """The names of the config files navrl ships."""
+    return sorted(p.name for p in SHIPPED_CONFIGS.glob("*.toml"))
+
+
 def load_config_file(path: str) -> dict[str, Any]:
     """The settings in a config file: TOML (nested tables, e.g. ``[sim.lidar]``), or JSON
     (one object of objects) when the name ends in ``.json``."""
     import json
-    from pathlib import Path
 
     from navrl.errors import NavrlError
 
     p = Path(path)
     if p.is_dir():
         raise NavrlError(f"config file '{p}' is a directory; give a .toml or .json file")
+    if not p.is_file() and p.name == path and (SHIPPED_CONFIGS / path).is_file():
+        p = SHIPPED_CONFIGS / path  # a config navrl ships, by its bare name
     if not p.is_file():
-        raise NavrlError(f"config file '{p}' does not exist")
+        shipped = ", ".join(shipped_configs())
+        raise NavrlError(f"config file '{p}' does not exist (navrl ships: {shipped})")
     as_json = p.suffix.lower() == ".json"
     try:
         text = p.read_text()

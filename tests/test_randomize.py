@@ -180,3 +180,15 @@ def test_robustness_of_a_swing_up_run_is_one_line(tmp_path: Path):
     stored_run(db, env="swingup", algo="dqn", steps=1000, name="s", overrides=["train.eval_episodes=2"])
     code, out = cli("eval", "s", "--robustness", "--episodes", "2", "--store", db)
     assert code == 1 and "is a swingup run" in out and len(out.strip().splitlines()) == 1, out
+
+
+def test_the_shipped_recipe_is_found_by_its_name(tmp_path: Path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # no robust.toml here: navrl's own
+    db = str(tmp_path / "runs.db")
+    code, out = cli("create", "--config", "robust.toml", "--store", db, "--json")
+    assert code == 0, out
+    with open_store(db) as store:
+        randomize = store.get_run(1).config["sim"]["randomize"]
+    assert randomize["latency_steps"] == [0, 3] and randomize["slip"] == [0.0, 0.25]
+    code, out = cli("create", "--config", "nope.toml", "--store", db)
+    assert code == 1 and "does not exist (navrl ships: " in out and "robust.toml" in out, out

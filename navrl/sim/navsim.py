@@ -129,6 +129,9 @@ class NavSim:
         self.ranges_NB = np.full((n, config.lidar.n_beams), config.lidar.max_range_m)
         self.true_ranges_NB = self.ranges_NB.copy()
         self.layouts: list[Layout | None] = [None] * n
+        lay = self.obs_layout
+        self.history_NKF = np.zeros((n, lay.history, lay.frame_size), np.float32)
+        """Each robot's last ``history`` frames, newest first (observation.history > 1)."""
         self._init_conditions()
 
     def _init_conditions(self) -> None:
@@ -300,7 +303,7 @@ class NavSim:
         )
         self.dist[idx] = np.hypot(self.goal_x[idx] - self.x[idx], self.goal_y[idx] - self.y[idx])
         self._scan(idx)
-        return self._observe(idx)
+        return self._observe(idx, reset=True)
 
     # -- stepping ----------------------------------------------------------------------
 
@@ -418,12 +421,26 @@ class NavSim:
                 bias_m=self.bias_N[i],
             )
 
-    def _observe(self, idx: np.ndarray | None) -> np.ndarray:
-        """Observations (len(idx), O) of robots idx (None: all), laid out as ``obs_layout``."""
+    def _observe(self, idx: np.ndarray | None, *, reset: bool = False) -> np.ndarray:
+        """Observations (len(idx), O) of robots idx (None: all), laid out as ``obs_layout``: the
+        current frame, and with a history the frames before it (at a reset: copies of the first)."""
+        frames = self._frame(idx)
+        if self.obs_layout.history == 1:
+            return frames
+        sel = slice(None) if idx is None else idx
+        if reset:
+            self.history_NKF[sel] = frames[:, None, :]
+        else:  # a step: every robot's frames age by one
+            self.history_NKF[:, 1:] = self.history_NKF[:, :-1].copy()
+            self.history_NKF[:, 0] = frames
+        return self.history_NKF[sel].reshape(len(frames), self.obs_layout.size).copy()  # never a view
+
+    def _frame(self, idx: np.ndarray | None) -> np.ndarray:
+        """The current frames (len(idx), frame_size) of robots idx (None: all)."""
         lay = self.obs_layout
         sel = slice(None) if idx is None else idx
         x, y, yaw = self.x[sel], self.y[sel], self.yaw[sel]
-        obs = np.empty((len(x), lay.size), dtype=np.float32)
+        obs = np.empty((len(x), lay.frame_size), dtype=np.float32)
         np.multiply(self.ranges_NB[sel], 1.0 / lay.max_range_m, out=obs[:, lay.lidar], casting="same_kind")
         bearing = np.arctan2(self.goal_y[sel] - y, self.goal_x[sel] - x) - yaw
         # The scalar features, in obs_layout order (goal_distance, goal_cos, goal_sin, [last command]).
@@ -463,6 +480,7 @@ class NavSim:
         "speed_N",
         "past_v_NL",
         "past_w_NL",
+        "history_NKF",
     )
     """The arrays :meth:`state` saves; a state saved before some of them existed (an older
     navrl) leaves those as a fresh engine has them: one world, no imperfections drawn."""
@@ -504,7 +522,9 @@ class NavSim:
 
     def observations(self) -> np.ndarray:
         """The current observation of every robot (N, O), as the last step or reset returned it."""
-        return self._observe(None)
+        if self.obs_layout.history > 1:
+            return self.history_NKF.reshape(self.n, -1).copy()
+        return self._frame(None)
 
     def close(self) -> None:
         self.bullet.close()

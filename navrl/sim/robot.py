@@ -169,7 +169,11 @@ class ObsLayout:
     ``obs[goal_distance]`` = distance to goal / goal_distance_scale_m;
     ``obs[goal_cos]``, ``obs[goal_sin]`` = cos and sin of the goal bearing in the robot frame;
     ``obs[last_v]`` = previous v / v_max; ``obs[last_omega]`` = previous ω / ω_max, only with
-    ``last_command`` (else ``last_v`` and ``last_omega`` are None and the vector ends at goal_sin).
+    ``last_command`` (else ``last_v`` and ``last_omega`` are None and the frame ends at goal_sin).
+
+    These fields make one frame (``frame_size`` values); with ``history`` k > 1 the vector is k
+    frames, the current one first, then the k - 1 before it, each laid out the same way
+    (``frame(j)``: the slice of frame j). The fields' indices are the current frame's.
     """
 
     n_beams: int
@@ -179,6 +183,7 @@ class ObsLayout:
     v_max_mps: float
     omega_max_radps: float
     last_command: bool = True
+    history: int = 1
 
     @classmethod
     def of(cls, config: SimConfig) -> ObsLayout:
@@ -191,6 +196,7 @@ class ObsLayout:
             v_max_mps=config.robot.v_max_mps,
             omega_max_radps=config.robot.omega_max_radps,
             last_command=config.observation.last_command,
+            history=config.observation.history,
         )
 
     def mirror(self) -> dict[str, tuple]:
@@ -198,7 +204,7 @@ class ObsLayout:
         ``mirrored[i] = obs_sign[i] * obs[obs_index[i]]``. The beam at angle θ reads what the
         beam at -θ read, the goal bearing's sine and the turn rate change sign."""
         angles = np.asarray(self.beam_angles_rad)
-        index = list(range(self.size))
+        index = list(range(self.frame_size))
         for k, theta in enumerate(angles):
             match = np.flatnonzero(
                 np.isclose(np.cos(angles), math.cos(theta)) & np.isclose(np.sin(angles), -math.sin(theta))
@@ -209,11 +215,14 @@ class ObsLayout:
                     "has no mirror image; set train.mirror=false"
                 )
             index[k] = int(match[0])
-        sign = [1.0] * self.size
+        sign = [1.0] * self.frame_size
         sign[self.goal_sin] = -1.0
         if self.last_omega is not None:
             sign[self.last_omega] = -1.0
-        return {"obs_index": tuple(index), "obs_sign": tuple(sign)}
+        return {  # every earlier frame mirrors the same way, in its own slice
+            "obs_index": tuple(j * self.frame_size + i for j in range(self.history) for i in index),
+            "obs_sign": tuple(sign * self.history),
+        }
 
     @property
     def lidar(self) -> slice:
@@ -240,8 +249,17 @@ class ObsLayout:
         return self.n_beams + 4 if self.last_command else None
 
     @property
-    def size(self) -> int:
+    def frame_size(self) -> int:
+        """The values of one frame: the scan, the goal's distance and bearing, the last command."""
         return self.n_beams + 3 + 2 * self.last_command
+
+    @property
+    def size(self) -> int:
+        return self.frame_size * self.history
+
+    def frame(self, j: int) -> slice:
+        """The slice of frame ``j`` (0: the current one, j: j steps before)."""
+        return slice(j * self.frame_size, (j + 1) * self.frame_size)
 
     def to_dict(self) -> dict:
         """The layout as plain data, for export sidecars and recordings."""
@@ -253,6 +271,10 @@ class ObsLayout:
         }
         out = {
             "size": self.size,
+            "frame_size": self.frame_size,
+            "history": self.history,
+            "history_order": "frame j, values j·frame_size to (j+1)·frame_size - 1, is j steps old; "
+            "fields index frame 0",
             "fields": fields,
             "lidar_beam_angles_rad": list(self.beam_angles_rad),
             "lidar_normalisation": f"range_m / {self.max_range_m}",
@@ -268,14 +290,14 @@ class ObsLayout:
 
     def space(self, robot: RobotConfig, max_goal_distance_m: float) -> gym.spaces.Box:
         """The observation Box; the goal distance is bounded by the arena's diagonal."""
-        low = np.zeros(self.size, dtype=np.float32)
-        high = np.ones(self.size, dtype=np.float32)
+        low = np.zeros(self.frame_size, dtype=np.float32)
+        high = np.ones(self.frame_size, dtype=np.float32)
         high[self.goal_distance] = max_goal_distance_m / self.goal_distance_scale_m
         low[self.goal_cos : self.goal_sin + 1] = -1.0
         if self.last_command:
             low[self.last_v] = min(0.0, robot.v_min_mps / robot.v_max_mps)
             low[self.last_omega] = -1.0
-        return gym.spaces.Box(low, high, dtype=np.float32)
+        return gym.spaces.Box(np.tile(low, self.history), np.tile(high, self.history), dtype=np.float32)
 
 
 def mirror_symmetry(config: SimConfig) -> dict[str, tuple]:
