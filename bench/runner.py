@@ -34,7 +34,7 @@ def _statuses(store: str) -> dict[str, str]:
 def train_and_test(store: str, name: str, train_args: list[str], episodes: int) -> str:
     """``navrl train --name NAME TRAIN_ARGS`` (``navrl resume NAME`` when an interrupted bench
     left the run unfinished), then ``navrl eval NAME --episodes EPISODES`` (its best checkpoint
-    on the test episodes); a line saying how it went."""
+    on the test episodes; none with ``episodes`` 0); a line saying how it went."""
     started = time.perf_counter()
     if name in _statuses(store):
         trained = navrl(store, "resume", name)
@@ -42,6 +42,8 @@ def train_and_test(store: str, name: str, train_args: list[str], episodes: int) 
         trained = navrl(store, "train", "--name", name, *train_args)
     if trained.returncode != 0:
         return f"{name}: train failed: {(trained.stdout + trained.stderr).strip().splitlines()[-1:]}"
+    if episodes <= 0:  # the caller evaluates the run its own way
+        return f"{name}: trained in {time.perf_counter() - started:.0f} s"
     evaluated = navrl(store, "eval", name, "--episodes", str(episodes))
     if evaluated.returncode != 0:
         return f"{name}: eval failed: {(evaluated.stdout + evaluated.stderr).strip().splitlines()[-1:]}"
