@@ -62,7 +62,14 @@ def run_settings(run: Run) -> dict[str, Any]:
     env = run.config.get("env", "nav")
     other_tasks = [s for e, sections in TASK_SECTIONS.items() if e != env for s in sections]
     unused = tuple(f"{name}." for name in (*ALGORITHM_ACTIONS, *other_tasks) if name != run.algo)
-    return {k: v for k, v in flatten(run.config).items() if not k.startswith(unused)}
+    settings = {k: v for k, v in flatten(run.config).items() if not k.startswith(unused)}
+    settings[FINE_TUNED_KEY] = (run.config.get("init") or {}).get("run") is not None
+    return settings
+
+
+FINE_TUNED_KEY = "init.fine_tuned"
+"""A setting every run has for grouping: whether it started from another run's weights
+(``init.run`` names which; seed-matched sources differ, so compare groups by this instead)."""
 
 
 @dataclass(frozen=True)
@@ -389,8 +396,9 @@ def _warnings(runs: list[RunScore], groups: list[Group], keys: Sequence[str]) ->
 # -- grouping -----------------------------------------------------------------------------
 
 
-_FOLLOWERS = (SEED_KEY, "init.checkpoint_id", "init.sha256")
-"""Keys left out of the automatic grouping: the seed, and what navrl pins after init.run."""
+_FOLLOWERS = (SEED_KEY, "init.run", "init.checkpoint_id", "init.sha256")
+"""Keys left out of the automatic grouping: the seed, and a fine-tuning source's identity
+(grouped by init.fine_tuned instead)."""
 
 
 def _differing(runs: Sequence[Run]) -> list[str]:
@@ -405,7 +413,7 @@ def grouping_keys(runs: Sequence[Run], group_by: Sequence[str]) -> list[str]:
     if not group_by:
         return _differing(runs)
     group_by = [SEED_KEY if key == "seed" else key for key in group_by]
-    known = sorted({k for r in runs for k in flatten(r.config)} | {"status", "world", "seed"})
+    known = sorted({k for r in runs for k in flatten(r.config)} | {"status", "world", "seed", FINE_TUNED_KEY})
     for key in group_by:
         if key not in known:
             raise _unknown_key("--group-by", key, known)

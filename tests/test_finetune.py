@@ -207,3 +207,22 @@ def test_a_source_deleted_before_training_is_one_line_and_the_run_stays_created(
     assert len(out.strip().splitlines()) == 1, out
     with open_store(db) as store:
         assert store.get_run("ft").status == "created"
+
+
+def test_compare_groups_fine_tuned_runs_apart_from_fresh_ones(tmp_path: Path, fast: Path):
+    db = str(tmp_path / "runs.db")
+    for seed in (1, 2):
+        stored_run(db, steps=1000, config=fast, name=f"src-{seed}", overrides=[f"train.seed={seed}"])
+        stored_run(
+            db,
+            steps=1000,
+            config=fast,
+            name=f"ft-{seed}",
+            overrides=[f"train.seed={seed}", f"init.run=src-{seed}"],
+        )
+    code, out = cli("compare", "--store", db, "--json")
+    assert code == 0, out
+    data = json.loads(out)
+    names = {r["id"]: r["name"] for r in data["runs"]}
+    groups = {g["label"]: sorted(names[i] for i in g["runs"]) for g in data["groups"]}
+    assert groups == {"init.fine_tuned=false": ["src-1", "src-2"], "init.fine_tuned=true": ["ft-1", "ft-2"]}
