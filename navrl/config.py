@@ -1475,6 +1475,13 @@ class RunConfig:
             return self.swingup
         return self.stage_task(len(self.train.curriculum) - 1) if self.train.curriculum else self.sim
 
+    def final(self) -> RunConfig:
+        """This config with its curriculum's last stage as its ``sim`` and no curriculum: the
+        run's task, as evaluation, export, pictures and recordings see it (itself without one)."""
+        if self.env != "nav" or not self.train.curriculum:
+            return self
+        return dataclasses.replace(self, sim=self.task, train=dataclasses.replace(self.train, curriculum=()))
+
     def stage_task(self, stage: int) -> SimConfig:
         """The navigation settings of curriculum stage ``stage``: the run's sim with the stage's
         settings applied."""

@@ -454,7 +454,7 @@ def load_checkpoint_policy(
     from navrl.config import apply_overrides
 
     run, checkpoint = policy_checkpoint(store, run_ref, which)
-    cfg = run_config(run)
+    cfg = run_config(run).final()  # a curriculum's last stage
     if world is not None:
         if cfg.env != "nav":
             from navrl.errors import NavrlError

@@ -113,6 +113,19 @@ settings = ["sim.world=pillars"]
     assert cli("train", "--config", cfg, "--steps", "800", "--store", db)[0] == 0
     code, out = cli("eval", "1", "--episodes", "2", "--store", db, "--json")
     assert code == 0 and json.loads(out)["world"] == "pillars", out
+    code, out = cli("render", "1", "--episodes", "2", "-o", str(tmp_path / "r.png"), "--store", db, "--json")
+    assert code == 0 and json.loads(out)["world"] == "pillars", out
+    code, out = cli(
+        "eval", "1", "--episodes", "1", "--record", str(tmp_path / "r.mcap"), "--store", db, "--json"
+    )
+    assert code == 0, out
+    from navrl.recording import read_recording
+
+    assert read_recording(tmp_path / "r.mcap").world.name == "pillars"
+    target = tmp_path / "p.pt"
+    code, out = cli("export", "checkpoint", "1", "--format", "state-dict", "-o", str(target), "--store", db)
+    assert code == 0, out
+    assert json.loads(Path(str(target) + ".json").read_text())["world"] == "pillars"
 
 
 @pytest.mark.parametrize(

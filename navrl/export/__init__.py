@@ -212,7 +212,7 @@ def export_checkpoint(
     if fmt == "onnx":
         require_onnx()
     run, checkpoint = policy_checkpoint(store, run_ref, which)
-    cfg = run_config(run)
+    cfg = run_config(run).final()  # a curriculum's last stage
     refusal = algorithm(cfg.algo).export
     if refusal is not None:
         raise NavrlError(f"run {run.id} ({run.name}) is a {cfg.algo} run: {refusal}")

@@ -115,7 +115,7 @@ def nav_spec(cfg: RunConfig, sim) -> CommandSpec:
             "command": NAN_STOPS.format(zero="[0, 0]", what="stop"),
         },
         limits={"v_min_mps": actions.v_min, "v_max_mps": actions.v_max, "omega_max_radps": actions.w_max},
-        task={"world": cfg.sim.world},
+        task={"world": cfg.sim.world_label},
     )
 
 
