@@ -124,6 +124,14 @@ def _checked_nav(cfg):
     from navrl.config import apply_overrides
     from navrl.sim.robot import ObsLayout
 
+    if cfg.train.curriculum:
+        from navrl.learners.registry import algorithm
+
+        if algorithm(cfg.algo).plans:
+            raise NavrlError(
+                f"train.curriculum: {cfg.algo} does not learn from episodes; a curriculum is for a learner "
+                "(dqn, td3)"
+            )
     cfg = apply_overrides(cfg, _checked_sim(cfg.sim, cfg.train.mirror)) if not cfg.train.curriculum else cfg
     check_memory(cfg, ObsLayout.of(cfg.sim).size)
     stages = []

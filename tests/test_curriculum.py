@@ -151,6 +151,10 @@ settings = ["sim.world=pillars"]
         ('[[train.curriculum]]\nsettings = ["sim.world"]', "is not key=value"),
         ("[[train.curriculum]]\nuntil_success = 1.5", "until_success: must be in (0, 1]"),
         ("".join("[[train.curriculum]]\nmax_steps = 5\n" for _ in range(9)), "has 9 stages; at most 8"),
+        (
+            'algo = "dwa"\n[[train.curriculum]]\nsettings = ["sim.world=empty"]',
+            "dwa does not learn from episodes",
+        ),
     ],
 )
 def test_a_stage_that_cannot_be_trained_is_one_line_and_nothing_is_stored(tmp_path: Path, stages, needle):
