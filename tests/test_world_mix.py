@@ -170,3 +170,16 @@ def test_world_files_in_a_mix_are_stored_as_absolute_paths(tmp_path: Path, tiny:
     with open_store(db) as store:
         stored = store.get_run(2).config["sim"]["worlds"]
     assert stored == [[str(tmp_path / "lab.toml"), 2.0], ["maze", 1.0]] and cfg.mix[0] == ("lab.toml", 2.0)
+
+
+def test_a_mix_env_draws_the_world_of_its_episode():
+    from navrl.sim.env import NavEnv
+
+    env = NavEnv(SimConfig(world="empty,maze"), render_mode="rgb_array")
+    try:
+        for seed in range(4):
+            env.reset(seed=seed)
+            frame = env.render()
+            assert frame.ndim == 3 and frame.shape[2] == 3
+    finally:
+        env.close()

@@ -56,9 +56,10 @@ class EpisodeTrace:
 
 class _TraceBuilder:
     def __init__(self, index: int, seed: int, sim: NavSim, robot: int) -> None:
-        boxes, cylinders = layout_shapes(sim.world, sim.layouts[robot])  # type: ignore[arg-type]
+        world = sim.world_of(robot)
+        boxes, cylinders = layout_shapes(world, sim.layouts[robot])  # type: ignore[arg-type]
         self.index, self.seed = index, seed
-        self.boxes = tuple(boxes[len(sim.world.walls) :])
+        self.boxes = tuple(boxes[len(world.walls) :])
         self.cylinders = tuple(cylinders)
         self.goal = (float(sim.goal_x[robot]), float(sim.goal_y[robot]))
         self.poses = [(float(sim.x[robot]), float(sim.y[robot]), float(sim.yaw[robot]))]

@@ -42,10 +42,10 @@ class Snapshot:
 
 def snapshot(sim, i: int = 0, *, path: Sequence[tuple[float, float]] | None = None) -> Snapshot:
     """The current scene of robot i of a :class:`navrl.sim.env.NavSim`."""
-    layout = sim.layouts[i]
-    boxes, cylinders = layout_shapes(sim.world, layout)
+    layout, world = sim.layouts[i], sim.world_of(i)
+    boxes, cylinders = layout_shapes(world, layout)
     return Snapshot(
-        world=sim.world,
+        world=world,
         boxes=boxes,
         cylinders=cylinders,
         robot=(float(sim.x[i]), float(sim.y[i]), float(sim.yaw[i])),
