@@ -5,8 +5,9 @@
 For each seed S it runs, through the CLI as a user would, ``navrl train --algo A --seed S``
 (``default-S``) and ``navrl train --algo A --seed S --config robust.toml`` (``robust-S``, the
 domain randomisation navrl ships), then ``navrl eval RUN --robustness --episodes 200`` of each
-(the test episodes, nominal and under each standard perturbation), and prints per condition
-the success of every seed, the median and the largest drop from the run's own nominal success.
+(the test episodes, nominal and under each standard perturbation; with ``--harsh`` also under
+stronger ones, evaluated in this process and not stored), and prints per condition the
+success of every seed, the median and the largest drop from the run's own nominal success.
 Runs already in the store (by name) are not trained again.
 """
 
@@ -21,6 +22,30 @@ from concurrent.futures import ThreadPoolExecutor
 from runner import existing, navrl, train_and_test  # bench/runner.py (this folder is on sys.path)
 
 RECIPES = {"default": [], "robust": ["--config", "robust.toml"]}
+HARSH = {
+    "latency 4 periods": {"sim.robot.latency_steps": 4},
+    "noise 10 cm": {"sim.lidar.noise_std_m": 0.1},
+    "30% dropout": {"sim.lidar.dropout_prob": 0.3},
+    "wheel slip 40%": {"sim.robot.slip": 0.4},
+    "actuation noise 30%": {"sim.robot.actuation_noise": 0.3},
+}
+"""Stronger than the standard perturbations (``--harsh``): evaluated here, not stored."""
+
+
+def harsh(store: str, name: str, episodes: int) -> list[float]:
+    """The test success of ``name``'s best checkpoint under each HARSH perturbation."""
+    from navrl.config import apply_overrides
+    from navrl.evaluate import eval_seed, evaluate_policy, load_checkpoint_policy
+    from navrl.runs import open_store
+
+    with open_store(store) as st:
+        loaded = load_checkpoint_policy(st, name)
+        return [
+            evaluate_policy(
+                loaded.policy(), apply_overrides(loaded.config, s).sim, episodes=episodes, seed=eval_seed(0)
+            ).rates["success"]
+            for s in HARSH.values()
+        ]
 
 
 def robustness(store: str, name: str, episodes: int) -> list[dict]:
@@ -40,6 +65,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--harsh", action="store_true", help="also the stronger perturbations (HARSH)")
     args = parser.parse_args()
     if not os.path.exists(args.store):
         navrl(args.store, "db", "upgrade")
@@ -57,6 +83,15 @@ def main() -> None:
         tables = dict(
             zip(names, pool.map(lambda n: robustness(args.store, n, args.episodes), names), strict=True)
         )
+        if args.harsh:
+            for name, success in zip(
+                names, pool.map(lambda n: harsh(args.store, n, args.episodes), names), strict=True
+            ):
+                nominal = tables[name][0]["success_rate"]
+                tables[name] += [
+                    {"name": label, "success_rate": v, "success_drop": nominal - v}
+                    for label, v in zip(HARSH, success, strict=True)
+                ]
 
     print(f"\n{args.algo}, {args.episodes} test episodes per condition, seeds {args.seeds}\n")
     print(
