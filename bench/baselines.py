@@ -14,10 +14,8 @@ time, one per core.
 from __future__ import annotations
 
 import argparse
-import os
-from concurrent.futures import ThreadPoolExecutor
 
-from runner import existing, navrl, train_and_test  # bench/runner.py (this folder is on sys.path)
+from runner import navrl, train_all  # bench/runner.py (this folder is on sys.path)
 
 WORLDS = ("empty", "pillars", "boxes", "warehouse", "corridor", "maze")
 ALGOS = ("dwa", "gap", "dqn", "td3")
@@ -34,19 +32,13 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--workers", type=int, default=1)
     args = parser.parse_args()
-    done = existing(args.store)
     jobs = [
         (f"{algo}-{world}-{seed}", ["--algo", algo, "--world", world, "--seed", str(seed)])
         for algo in args.algos
         for world in args.worlds
         for seed in args.seeds
-        if f"{algo}-{world}-{seed}" not in done
     ]
-    if jobs and not os.path.exists(args.store):  # create the store first: workers would race to
-        navrl(args.store, "db", "upgrade")
-    with ThreadPoolExecutor(args.workers) as pool:
-        for line in pool.map(lambda job: train_and_test(args.store, *job, args.episodes), jobs):
-            print(line, flush=True)
+    train_all(args.store, jobs, episodes=args.episodes, workers=args.workers)
     compared = navrl(
         args.store, "compare", "--eval", "test", "--group-by", "world", "--group-by", "algo", "--markdown"
     )

@@ -24,11 +24,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import statistics
-from concurrent.futures import ThreadPoolExecutor
 
-from runner import existing, navrl, train_and_test  # bench/runner.py (this folder is on sys.path)
+from runner import navrl, train_all  # bench/runner.py (this folder is on sys.path)
 
 
 def curve(store: str, name: str) -> dict[int, float]:
@@ -65,8 +63,6 @@ def main() -> None:
     args = parser.parse_args()
     algo = ["--algo", args.algo]
     tune = [arg for item in args.set for arg in ("--set", item)] + (["--init-replay"] if args.replay else [])
-    if not os.path.exists(args.store):
-        navrl(args.store, "db", "upgrade")
     phases = [
         [(f"boxes-{s}", [*algo, "--seed", str(s)]) for s in args.seeds]
         + [
@@ -81,12 +77,8 @@ def main() -> None:
             for s in args.seeds
         ],
     ]
-    with ThreadPoolExecutor(args.workers) as pool:
-        for jobs in phases:
-            done = existing(args.store)
-            todo = [job for job in jobs if job[0] not in done]
-            for line in pool.map(lambda job: train_and_test(args.store, *job, 200), todo):
-                print(line, flush=True)
+    for jobs in phases:  # the fine-tuned runs start from the first phase's
+        train_all(args.store, jobs, episodes=200, workers=args.workers)
 
     run = {(name, s): f"{name}-{args.world}-{s}" for name in ("scratch", "ft") for s in args.seeds}
     curves = {key: curve(args.store, name) for key, name in run.items()}

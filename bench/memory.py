@@ -13,10 +13,8 @@ store (by name) are not run again.
 from __future__ import annotations
 
 import argparse
-import os
-from concurrent.futures import ThreadPoolExecutor
 
-from runner import existing, navrl, train_and_test  # bench/runner.py (this folder is on sys.path)
+from runner import navrl, train_all  # bench/runner.py (this folder is on sys.path)
 
 
 def main() -> None:
@@ -30,9 +28,6 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     parser.add_argument("--workers", type=int, default=1)
     args = parser.parse_args()
-    if not os.path.exists(args.store):
-        navrl(args.store, "db", "upgrade")
-    done = existing(args.store)
     jobs = [
         (
             f"{world}-h{k}-{s}",
@@ -50,11 +45,8 @@ def main() -> None:
         for world in args.worlds
         for k in args.histories
         for s in args.seeds
-        if f"{world}-h{k}-{s}" not in done
     ]
-    with ThreadPoolExecutor(args.workers) as pool:
-        for line in pool.map(lambda job: train_and_test(args.store, *job, 200), jobs):
-            print(line, flush=True)
+    train_all(args.store, jobs, episodes=200, workers=args.workers)
     for world in args.worlds:
         where = ["--where", f"world={world}", "--where", f"algo={args.algo}"]
         compared = navrl(

@@ -14,10 +14,8 @@ Runs already in the store (by name) are not run again.
 from __future__ import annotations
 
 import argparse
-import os
-from concurrent.futures import ThreadPoolExecutor
 
-from runner import existing, navrl, train_and_test  # bench/runner.py (this folder is on sys.path)
+from runner import navrl, train_all  # bench/runner.py (this folder is on sys.path)
 
 NETWORK = {"dqn": "dqn.network.preset", "td3": "td3.critic.preset"}
 """The network each algorithm's preset sets."""
@@ -36,7 +34,6 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--plot-prefix", default=None, help="write PREFIX-ALGO.png")
     args = parser.parse_args()
-    done = existing(args.store)
     steps = [] if args.steps is None else ["--steps", str(args.steps)]
     jobs = [
         (
@@ -46,13 +43,8 @@ def main() -> None:
         for algo in args.algos
         for preset in PRESETS
         for seed in args.seeds
-        if f"{algo}-{preset}-{seed}" not in done
     ]
-    if jobs and not os.path.exists(args.store):  # create the store first: workers would race to
-        navrl(args.store, "db", "upgrade")
-    with ThreadPoolExecutor(args.workers) as pool:
-        for line in pool.map(lambda job: train_and_test(args.store, *job, args.episodes), jobs):
-            print(line, flush=True)
+    train_all(args.store, jobs, episodes=args.episodes, workers=args.workers)
     for algo in args.algos:
         where = ["--where", f"algo={algo}", "--group-by", NETWORK[algo]]
         compared = navrl(args.store, "compare", *where, "--eval", "test", "--markdown")

@@ -15,11 +15,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 from concurrent.futures import ThreadPoolExecutor
 
-from runner import existing, navrl, train_and_test  # bench/runner.py (this folder is on sys.path)
+from runner import navrl, train_all  # bench/runner.py (this folder is on sys.path)
 
 RECIPES = {"default": [], "robust": ["--config", "robust.toml"]}
 HARSH = {
@@ -67,18 +66,13 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--harsh", action="store_true", help="also the stronger perturbations (HARSH)")
     args = parser.parse_args()
-    if not os.path.exists(args.store):
-        navrl(args.store, "db", "upgrade")
-    done = existing(args.store)
     jobs = [
         (f"{recipe}-{s}", ["--algo", args.algo, "--seed", str(s), *extra])
         for recipe, extra in RECIPES.items()
         for s in args.seeds
-        if f"{recipe}-{s}" not in done
     ]
+    train_all(args.store, jobs, episodes=0, workers=args.workers)  # scored below
     with ThreadPoolExecutor(args.workers) as pool:
-        for line in pool.map(lambda job: train_and_test(args.store, *job, 0), jobs):  # scored below
-            print(line, flush=True)
         names = [f"{recipe}-{s}" for recipe in RECIPES for s in args.seeds]
         tables = dict(
             zip(names, pool.map(lambda n: robustness(args.store, n, args.episodes), names), strict=True)

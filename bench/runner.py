@@ -1,5 +1,6 @@
 """What the benches that train and evaluate runs through the CLI share: navrl as a user runs
-it, the runs a store already has (an interrupted bench continues), one run trained and tested."""
+it, the runs a store already has (an interrupted bench continues), one run trained and tested,
+and a batch of them on a pool of workers."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 
 def navrl(store: str, *args: str) -> subprocess.CompletedProcess:
@@ -48,3 +51,16 @@ def train_and_test(store: str, name: str, train_args: list[str], episodes: int) 
     if evaluated.returncode != 0:
         return f"{name}: eval failed: {(evaluated.stdout + evaluated.stderr).strip().splitlines()[-1:]}"
     return f"{name}: trained and evaluated in {time.perf_counter() - started:.0f} s"
+
+
+def train_all(store: str, jobs: Sequence[tuple[str, list[str]]], *, episodes: int, workers: int) -> None:
+    """:func:`train_and_test` each ``(name, train_args)`` job that ``store`` has not finished,
+    ``workers`` at a time, printing a line per run; the store is created first (workers
+    starting together would race to create it)."""
+    if not os.path.exists(store):
+        navrl(store, "db", "upgrade")
+    done = existing(store)
+    todo = [job for job in jobs if job[0] not in done]
+    with ThreadPoolExecutor(workers) as pool:
+        for line in pool.map(lambda job: train_and_test(store, *job, episodes), todo):
+            print(line, flush=True)
