@@ -350,11 +350,8 @@ class Trainer:
         loop.step += len(reward)
         loop.episode_return_N += reward
         loop.episode_length_N += 1
-        if cut:  # the episodes the stage cuts are not counted: they did not end
-            loop.window.add_diagnostics(learner.update())
-            self._enter_next_stage()
-            return
-        for i in np.flatnonzero(done):
+        # On the stage's last step no episode is counted: the stage cuts them.
+        for i in () if cut else np.flatnonzero(done):
             w = loop.window
             w.episodes += 1
             w.returns += float(loop.episode_return_N[i])
@@ -369,6 +366,8 @@ class Trainer:
             loop.episode_return_N[i] = 0.0
             loop.episode_length_N[i] = 0
         loop.window.add_diagnostics(learner.update())
+        if cut:
+            self._enter_next_stage()
 
     def _log_window(self, started: tuple[float, int]) -> None:
         loop = self.loop
@@ -450,7 +449,6 @@ class Trainer:
                         self.run.id, "interrupted", loop.step, None, time.perf_counter() - started
                     )
                 self._collect()
-                self._check_promotion()
                 if loop.step >= loop.next_log:
                     self._log_window(window_start)
                     window_start = (time.perf_counter(), loop.step)
@@ -458,10 +456,10 @@ class Trainer:
                 if loop.step >= loop.next_eval:
                     result = self._evaluate()
                     loop.next_eval += cfg.eval_every
-                    self._check_promotion()
                     if self.validated():
                         stopped_early = True
                         break
+                self._check_promotion()  # after the evaluation it may rest on, before the checkpoint
                 if loop.step >= loop.next_checkpoint:
                     loop.next_checkpoint += cfg.checkpoint_every  # before: the checkpoint holds it
                     self._checkpoint()
