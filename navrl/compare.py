@@ -62,14 +62,17 @@ def run_settings(run: Run) -> dict[str, Any]:
     env = run.config.get("env", "nav")
     other_tasks = [s for e, sections in TASK_SECTIONS.items() if e != env for s in sections]
     unused = tuple(f"{name}." for name in (*ALGORITHM_ACTIONS, *other_tasks) if name != run.algo)
-    settings = {k: v for k, v in flatten(run.config).items() if not k.startswith(unused)}
-    settings[FINE_TUNED_KEY] = (run.config.get("init") or {}).get("run") is not None
-    return settings
+    return with_derived({k: v for k, v in flatten(run.config).items() if not k.startswith(unused)})
 
 
 FINE_TUNED_KEY = "init.fine_tuned"
 """A setting every run has for grouping: whether it started from another run's weights
 (``init.run`` names which; seed-matched sources differ, so compare groups by this instead)."""
+
+
+def with_derived(flat: dict[str, Any]) -> dict[str, Any]:
+    """Flat settings (dotted keys) with the settings derived from them (FINE_TUNED_KEY)."""
+    return {**flat, FINE_TUNED_KEY: flat.get("init.run") is not None}
 
 
 @dataclass(frozen=True)
@@ -316,6 +319,11 @@ def select_runs(
 # -- scoring ------------------------------------------------------------------------------
 
 
+def is_validation(e: Evaluation) -> bool:
+    """Whether ``e`` ran on validation episodes: a periodic evaluation during training."""
+    return e.eval_seed >= VALIDATION_SEED_OFFSET
+
+
 def is_test(e: Evaluation) -> bool:
     """Whether ``e`` ran on test episodes (`navrl eval`) rather than validation episodes,
     under the run's own settings (not a perturbation of `navrl eval --robustness`)."""
@@ -339,7 +347,7 @@ def _working_s(wall: MetricSeries, success: MetricSeries) -> float | None:
 
 def _score_run(store: Store, run: Run, metric: str) -> dict[str, Any]:
     evaluations = store.list_evaluations(run.id)
-    periodic = [e for e in evaluations if e.eval_seed >= VALIDATION_SEED_OFFSET]
+    periodic = [e for e in evaluations if is_validation(e)]
     # The world's name as evaluations store it (a run made from a world file stores the file's
     # path as its world), from the last periodic evaluation: with a curriculum, the run's task is
     # its last stage's.
@@ -359,7 +367,7 @@ def _score_run(store: Store, run: Run, metric: str) -> dict[str, Any]:
 
 def _protocol(e: Evaluation, run: Run) -> tuple[Any, ...]:
     # Validation seeds depend on the run seed by design; the offset within the range is the protocol.
-    seed = e.eval_seed - validation_seed(run.seed) if e.eval_seed >= VALIDATION_SEED_OFFSET else e.eval_seed
+    seed = e.eval_seed - validation_seed(run.seed) if is_validation(e) else e.eval_seed
     return (e.episodes, seed, e.world, e.deterministic)
 
 

@@ -285,7 +285,7 @@ def print_run(run, checkpoints, evaluations, curve, returns, source=None, stages
     """`navrl runs show`: the run, the settings that differ from the defaults, its checkpoints,
     its last evaluation and sparklines of its learning curve; ``source``: the run it started
     from (fine-tuning), None when it started fresh or that run is gone."""
-    from navrl.compare import FINE_TUNED_KEY, run_settings
+    from navrl.compare import run_settings, with_derived
     from navrl.config import ENV_ALGORITHMS, flatten, task_defaults, to_dict
 
     curriculum = (run.config.get("train") or {}).get("curriculum") or []
@@ -318,12 +318,10 @@ def print_run(run, checkpoints, evaluations, curve, returns, source=None, stages
         )
         console.print(f"curriculum {where} — {escape(rules)}", highlight=False)
     env = run.config.get("env", "nav")  # the defaults of the run's own task
-    defaults = flatten(to_dict(task_defaults(env if env in ENV_ALGORITHMS else "nav", run.algo)))
-    changed = {
-        k: v
-        for k, v in run_settings(run).items()
-        if defaults.get(k, False if k == FINE_TUNED_KEY else None) != v
-    }
+    defaults = with_derived(
+        flatten(to_dict(task_defaults(env if env in ENV_ALGORITHMS else "nav", run.algo)))
+    )
+    changed = {k: v for k, v in run_settings(run).items() if defaults.get(k) != v}
     if changed:
         table = Table("setting", "value", "default", title="settings that differ from the defaults")
         for k, v in changed.items():
