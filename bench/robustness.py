@@ -33,18 +33,13 @@ HARSH = {
 
 def harsh(store: str, name: str, episodes: int) -> list[float]:
     """The test success of ``name``'s best checkpoint under each HARSH perturbation."""
-    from navrl.config import apply_overrides
-    from navrl.evaluate import eval_seed, evaluate_policy, load_checkpoint_policy
+    from navrl.evaluate import load_checkpoint_policy
+    from navrl.robustness import evaluate_under
     from navrl.runs import open_store
 
     with open_store(store) as st:
         loaded = load_checkpoint_policy(st, name)
-        return [
-            evaluate_policy(
-                loaded.policy(), apply_overrides(loaded.config, s).sim, episodes=episodes, seed=eval_seed(0)
-            ).rates["success"]
-            for s in HARSH.values()
-        ]
+        return [evaluate_under(loaded, s, episodes=episodes, seed=0).rates["success"] for s in HARSH.values()]
 
 
 def robustness(store: str, name: str, episodes: int) -> list[dict]:

@@ -95,16 +95,22 @@ def evaluate_robustness(
             "navigation robot's sensor and drive"
         )
     store.check_writable(run.id)  # before the episodes, not after them
-    rows = [Condition("nominal", {}, _evaluate(loaded, cfg.sim, episodes, seed))]
+    rows = [Condition("nominal", {}, evaluate_under(loaded, {}, episodes=episodes, seed=seed))]
     for perturbation in STANDARD:
         settings = perturbation.settings(cfg.sim)
-        sim = apply_overrides(cfg, settings).sim
-        rows.append(Condition(perturbation.name, settings, _evaluate(loaded, sim, episodes, seed)))
+        rows.append(
+            Condition(
+                perturbation.name, settings, evaluate_under(loaded, settings, episodes=episodes, seed=seed)
+            )
+        )
     for row in [*rows[1:], rows[0]]:  # the nominal one last: `runs list` shows the last evaluation
         conditions = None if row.name == "nominal" else {"name": row.name, "settings": row.settings}
         store_result(store, checkpoint, row.result, conditions)
     return rows, checkpoint
 
 
-def _evaluate(loaded, sim: SimConfig, episodes: int, seed: int) -> EvalResult:
+def evaluate_under(loaded, settings: dict[str, Any], *, episodes: int, seed: int) -> EvalResult:
+    """A loaded checkpoint's policy (:func:`navrl.evaluate.load_checkpoint_policy`) on the test
+    episodes of ``seed`` with ``settings`` (dotted keys) changed from the run's; not stored."""
+    sim = apply_overrides(loaded.config, settings).sim if settings else loaded.config.sim
     return evaluate_policy(loaded.policy(), sim, episodes=episodes, seed=eval_seed(seed))
