@@ -24,6 +24,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import pytest
+import sqlalchemy
 
 from navrl.store import (
     SCHEMA_REVISION,
@@ -44,6 +45,11 @@ from navrl.store import (
 )
 from navrl.store import schema as schema_module
 from navrl.store import transactions as transactions_module
+from navrl.store.urls import display_url
+
+if __name__ == "__main__":  # run as a script (a child process below): the repository is not on the path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.postgres import BACKENDS, backend_url
 
 HERE = Path(__file__).resolve()
 
@@ -58,8 +64,16 @@ def db_path(tmp_path: Path) -> Path:
     return tmp_path / "navrl.db"
 
 
+@pytest.fixture(params=BACKENDS)
+def store(request: pytest.FixtureRequest, tmp_path: Path):
+    """An empty store on each backend in turn: a SQLite file, a fresh PostgreSQL database."""
+    with backend_url(request.param, tmp_path) as url, Store.open(url) as opened:
+        yield opened
+
+
 @pytest.fixture
-def store(db_path: Path):
+def sqlite_store(db_path: Path):
+    """A store in the SQLite file ``db_path``, for tests that look at the file behind its back."""
     with Store.open(str(db_path)) as opened:
         yield opened
 
@@ -78,6 +92,30 @@ def raw(db_path: Path) -> sqlite3.Connection:
 def rows_of(db_path: Path, sql: str, *args: object) -> list[tuple]:
     with raw(db_path) as connection:
         return connection.execute(sql, args).fetchall()
+
+
+def sql_rows(url: str, sql: str) -> list[tuple]:
+    """The rows of ``sql`` in the store at ``url``, on any backend, read behind the store's back."""
+    engine = sqlalchemy.create_engine(url)
+    try:
+        with engine.connect() as connection:
+            return [tuple(row) for row in connection.exec_driver_sql(sql)]
+    finally:
+        engine.dispose()
+
+
+def check_sqlite_file(url: str) -> None:
+    """A SQLite store's file is intact and its references hold (other backends check every write)."""
+    if url.startswith("sqlite"):
+        assert sql_rows(url, "PRAGMA integrity_check") == [("ok",)]
+        assert sql_rows(url, "PRAGMA foreign_key_check") == []
+
+
+@pytest.fixture(params=BACKENDS)
+def empty_url(request: pytest.FixtureRequest, tmp_path: Path):
+    """The URL of an empty store on each backend in turn (nothing opened it yet)."""
+    with backend_url(request.param, tmp_path) as url:
+        yield url
 
 
 def blob(tag: str, size: int) -> bytes:
@@ -369,22 +407,22 @@ def test_metric_values_accept_numpy_and_torch_like_scalars(store):
 
 
 @pytest.mark.parametrize("driver_path", [True, False], ids=["driver-executemany", "core-executemany"])
-def test_nan_and_inf_metrics_are_stored_faithfully(store, db_path, monkeypatch, driver_path):
+def test_nan_and_inf_metrics_are_stored_faithfully(sqlite_store, db_path, monkeypatch, driver_path):
     if not driver_path:  # the portable path every non-positional driver (e.g. PostgreSQL's) takes
         monkeypatch.setattr(Store, "_raw_insert_sql", lambda self, table: None)
-    run = new_run(store)
+    run = new_run(sqlite_store)
     values = [1.5, math.nan, math.inf, -math.inf, 0.0, -2.5, 1e308, 5e-324]
-    store.log_metrics(run, [("x", step, value) for step, value in enumerate(values)])
-    got = store.metric_history(run, "x").values
+    sqlite_store.log_metrics(run, [("x", step, value) for step, value in enumerate(values)])
+    got = sqlite_store.metric_history(run, "x").values
     assert math.isnan(got[1])
     assert [v for i, v in enumerate(got) if i != 1] == [v for i, v in enumerate(values) if i != 1]
     stored = rows_of(db_path, "SELECT step, value, nonfinite FROM metrics ORDER BY step")
     assert stored[1:4] == [(1, None, "nan"), (2, None, "inf"), (3, None, "-inf")]
     # Aggregates over the value column see only finite numbers.
     assert rows_of(db_path, "SELECT max(value) FROM metrics") == [(1e308,)]
-    assert store.last_metrics(run)["x"] == (7, 5e-324)
-    store.log_metrics(run, [("y", 1, math.nan)])
-    assert math.isnan(store.last_metrics(run)["y"][1])
+    assert sqlite_store.last_metrics(run)["x"] == (7, 5e-324)
+    sqlite_store.log_metrics(run, [("y", 1, math.nan)])
+    assert math.isnan(sqlite_store.last_metrics(run)["y"][1])
 
 
 def test_duplicate_metric_rejects_the_whole_batch(store):
@@ -494,11 +532,11 @@ def test_checkpoint_kinds_latest_best_and_find(store):
 
 
 @pytest.mark.parametrize("tamper", ["flip-a-byte", "truncate", "edit-the-digest"])
-def test_tampered_checkpoint_is_refused(store, db_path, tamper):
-    run = new_run(store)
+def test_tampered_checkpoint_is_refused(sqlite_store, db_path, tamper):
+    run = new_run(sqlite_store)
     data = blob("state", 4096)
-    checkpoint = store.save_checkpoint(run, step=100, state=data)
-    assert store.load_checkpoint(checkpoint) == data
+    checkpoint = sqlite_store.save_checkpoint(run, step=100, state=data)
+    assert sqlite_store.load_checkpoint(checkpoint) == data
     with raw(db_path) as connection:
         if tamper == "flip-a-byte":
             changed = bytearray(data)
@@ -511,7 +549,7 @@ def test_tampered_checkpoint_is_refused(store, db_path, tamper):
     with pytest.raises(
         ChecksumError, match=rf"checkpoint {checkpoint.id} \(run {run.id}, step 100.*is corrupt"
     ):
-        store.load_checkpoint(checkpoint)
+        sqlite_store.load_checkpoint(checkpoint)
 
 
 def test_pruning_keeps_the_newest_periodic_states_and_all_weights(store):
@@ -601,22 +639,22 @@ def fill(store: Store, run) -> None:
     add_evaluation(store, run, step=45)
 
 
-def test_delete_run_cascades_to_everything_it_owns(store, db_path):
-    doomed, kept = new_run(store), new_run(store)
-    fill(store, doomed)
-    fill(store, kept)
+def test_delete_run_cascades_to_everything_it_owns(sqlite_store, db_path):
+    doomed, kept = new_run(sqlite_store), new_run(sqlite_store)
+    fill(sqlite_store, doomed)
+    fill(sqlite_store, kept)
     counts = {table: rows_of(db_path, sql, kept.id)[0][0] for table, sql in CHILD_TABLES.items()}
     assert all(counts.values())
-    assert store.delete_run(doomed.name) == doomed
+    assert sqlite_store.delete_run(doomed.name) == doomed
     for table, sql in CHILD_TABLES.items():
         assert rows_of(db_path, sql, doomed.id) == [(0,)], table
         assert rows_of(db_path, sql, kept.id) == [(counts[table],)], table
     assert rows_of(db_path, "SELECT count(*) FROM evaluation_episodes") == [(8,)]
     assert rows_of(db_path, "PRAGMA foreign_key_check") == []
     with pytest.raises(RunNotFoundError):
-        store.get_run(doomed.id)
+        sqlite_store.get_run(doomed.id)
     with pytest.raises(RunNotFoundError):
-        store.delete_run(doomed.id)
+        sqlite_store.delete_run(doomed.id)
 
 
 def test_rewind_forgets_what_came_after_a_step(store):
@@ -649,21 +687,26 @@ def test_session_commits_rolls_back_and_wraps_database_errors(store):
         session.get(models.Run, run.id).notes = "committed"
     with store.session() as session:
         assert session.scalar(select(models.Run.notes)) == "committed"
-    with pytest.raises(StoreError, match="no such table: nothing_here") as caught, store.session() as session:
+    with (
+        pytest.raises(
+            StoreError, match=r"no such table: nothing_here|relation \"nothing_here\" does not exist"
+        ) as caught,
+        store.session() as session,
+    ):
         session.execute(text("SELECT * FROM nothing_here"))
     assert "SELECT" not in str(caught.value)  # no SQL in a user-facing message
 
 
-def test_write_transactions_take_the_write_lock_at_begin(store, db_path):
+def test_write_transactions_take_the_write_lock_at_begin(sqlite_store, db_path):
     from sqlalchemy import select
 
     other = raw(db_path)
     other.execute("PRAGMA busy_timeout = 0")
-    with store.session(write=True) as session:
+    with sqlite_store.session(write=True) as session:
         session.execute(select(1))  # only a read so far, yet the lock is held
         with pytest.raises(sqlite3.OperationalError, match="database is locked"):
             other.execute("BEGIN IMMEDIATE")
-    with store.session() as session:
+    with sqlite_store.session() as session:
         session.execute(select(1))  # a read transaction leaves writers free
         other.execute("BEGIN IMMEDIATE")
         other.execute("COMMIT")
@@ -705,9 +748,15 @@ FUTURE_REVISIONS = {
     "adds-a-column": """
         def upgrade():
             # A SQLite table rebuild: with foreign keys on, dropping the old runs table would
-            # cascade-delete every metric. The upgrade must keep them.
-            with op.batch_alter_table("runs", recreate="always") as batch:
+            # cascade-delete every metric. The upgrade must keep them. (Other databases alter in place.)
+            rebuild = "always" if op.get_bind().dialect.name == "sqlite" else "auto"
+            with op.batch_alter_table("runs", recreate=rebuild) as batch:
                 batch.add_column(sa.Column("priority", sa.Integer(), nullable=True))
+    """,
+    "fails-midway": """
+        def upgrade():
+            op.add_column("runs", sa.Column("priority", sa.Integer(), nullable=True))
+            op.execute("UPDATE no_such_table SET x = 1")  # fails after the first change
     """,
     "breaks-references": """
         def upgrade():
@@ -737,33 +786,52 @@ def future_navrl(tmp_path, monkeypatch):
     return install
 
 
-def test_older_store_is_refused_until_upgraded(db_path, future_navrl):
+def test_older_store_is_refused_until_upgraded(empty_url, future_navrl):
     from typer.testing import CliRunner
 
     from navrl.cli import app
 
-    with Store.open(str(db_path)) as store:
+    with Store.open(empty_url) as store:
         run = new_run(store)
         fill(store, run)
     future_navrl("adds-a-column")
     with pytest.raises(SchemaVersionError) as caught:
-        Store.open(str(db_path))
+        Store.open(empty_url)
     message = str(caught.value)
     assert (
         f"schema {SCHEMA_REVISION}, this navrl needs {NEXT}" in message
         and "run `navrl db upgrade --store" in message
     )
-    current = CliRunner().invoke(app, ["db", "current", "--store", str(db_path)])
+    current = CliRunner().invoke(app, ["db", "current", "--store", empty_url])
     assert current.exit_code == 0 and "navrl db upgrade" in current.stdout
-    result = CliRunner().invoke(app, ["db", "upgrade", "--store", str(db_path)])
+    result = CliRunner().invoke(app, ["db", "upgrade", "--store", empty_url])
     assert result.exit_code == 0, result.output
     assert f"upgraded schema {SCHEMA_REVISION} → {NEXT}" in result.stdout
-    assert rows_of(db_path, "SELECT version_num FROM alembic_version") == [(NEXT,)]
-    assert "priority" in [row[1] for row in rows_of(db_path, "PRAGMA table_info(runs)")]
-    with Store.open(str(db_path)) as store:
+    assert sql_rows(empty_url, "SELECT version_num FROM alembic_version") == [(NEXT,)]
+    assert "priority" in run_columns(empty_url)
+    with Store.open(empty_url) as store:
         assert store.metric_history(run, "loss").steps == tuple(range(50))
         assert len(store.list_checkpoints(run)) == 1 and len(store.list_evaluations(run)) == 2
-    assert rows_of(db_path, "PRAGMA foreign_key_check") == []
+    check_sqlite_file(empty_url)
+
+
+def run_columns(url: str) -> list[str]:
+    engine = sqlalchemy.create_engine(url)
+    try:
+        return [column["name"] for column in sqlalchemy.inspect(engine).get_columns("runs")]
+    finally:
+        engine.dispose()
+
+
+def test_a_migration_that_fails_midway_changes_nothing(empty_url, future_navrl):
+    with Store.open(empty_url) as store:
+        fill(store, new_run(store))
+    future_navrl("fails-midway")
+    with pytest.raises(StoreError, match="no_such_table"):
+        upgrade(empty_url)
+    assert sql_rows(empty_url, "SELECT version_num FROM alembic_version") == [(SCHEMA_REVISION,)]
+    assert "priority" not in run_columns(empty_url)
+    assert sql_rows(empty_url, "SELECT count(*) FROM metrics") == [(50,)]
 
 
 def test_failed_migration_changes_nothing(db_path, future_navrl):
@@ -845,8 +913,8 @@ def child(*args: str) -> subprocess.Popen:
     )
 
 
-def test_eight_processes_write_at_once_without_errors(db_path):
-    url = f"sqlite:///{db_path}"
+def test_eight_processes_write_at_once_without_errors(empty_url):
+    url = empty_url
     children = [child("concurrent", url, str(writer)) for writer in range(WRITERS)]
     for process in children:
         assert process.stdout.readline() == "ready\n", process.stderr.read()
@@ -857,7 +925,7 @@ def test_eight_processes_write_at_once_without_errors(db_path):
     for process, (out, err) in zip(children, results, strict=True):
         assert process.returncode == 0 and err == "", err
         assert out.startswith("done ")
-    assert rows_of(db_path, "PRAGMA integrity_check") == [("ok",)]
+    check_sqlite_file(url)
     with Store.open(url) as store:
         runs = store.list_runs()
         assert len(runs) == WRITERS and len({run.name for run in runs}) == WRITERS
@@ -873,7 +941,43 @@ def test_eight_processes_write_at_once_without_errors(db_path):
                 assert store.load_checkpoint(checkpoint) == blob(
                     f"{writer}-{checkpoint.step}", CHECKPOINT_BYTES
                 )
-    assert rows_of(db_path, "SELECT count(*) FROM metrics") == [(WRITERS * METRICS_PER_WRITER,)]
+    assert sql_rows(url, "SELECT count(*) FROM metrics") == [(WRITERS * METRICS_PER_WRITER,)]
+
+
+OPENER = "import sys; from navrl.store import Store; sys.stdin.readline(); Store.open(sys.argv[1]).close()"
+
+
+def test_processes_opening_a_new_store_at_once_all_find_one_schema(empty_url):
+    """First use by many processes at once: one creates the schema, the others wait and use it
+    (on PostgreSQL, without the schema lock, 5 rounds of 8 processes failed 12 times)."""
+    openers = [
+        subprocess.Popen(
+            [sys.executable, "-c", OPENER, empty_url],
+            stdin=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(WRITERS)
+    ]
+    for process in openers:  # all at once, once every interpreter has started
+        process.stdin.write("go\n")
+        process.stdin.flush()
+    errors = [process.communicate(timeout=120)[1] for process in openers]
+    assert [process.returncode for process in openers] == [0] * WRITERS, errors
+    assert sql_rows(empty_url, "SELECT version_num FROM alembic_version") == [(SCHEMA_REVISION,)]
+
+
+BIG_BLOB_BYTES = 110 * 1024 * 1024
+
+
+def test_checkpoints_over_100_mb_round_trip(store):
+    """A large learner's state (a replay buffer of millions of transitions) is one blob."""
+    run = new_run(store)
+    big = blob("big", BIG_BLOB_BYTES)
+    checkpoint = store.save_checkpoint(run, step=1, state=big, weights=b"w")
+    assert checkpoint.state.size_bytes == BIG_BLOB_BYTES
+    assert checkpoint.state.sha256 == hashlib.sha256(big).hexdigest()
+    assert store.load_checkpoint(checkpoint) == big
 
 
 # ---------------------------------------------------------------------------------------
@@ -911,8 +1015,8 @@ def crash_writer(url: str, hang_at: int) -> None:
 
 
 @pytest.mark.parametrize("hang_at", [3, 0], ids=["killed-inside-a-checkpoint-commit", "killed-mid-stream"])
-def test_sigkill_mid_write_leaves_every_commit_and_no_half_checkpoint(db_path, hang_at):
-    url = f"sqlite:///{db_path}"
+def test_sigkill_mid_write_leaves_every_commit_and_no_half_checkpoint(empty_url, hang_at):
+    url = empty_url
     committed: dict[str, int] = {"metrics": 0, "checkpoint": 0}
     with child("crash", url, str(hang_at)) as process:
         for line in process.stdout:
@@ -927,8 +1031,7 @@ def test_sigkill_mid_write_leaves_every_commit_and_no_half_checkpoint(db_path, h
         errors = process.stderr.read()
     assert process.returncode == -signal.SIGKILL and errors == "", errors
 
-    assert rows_of(db_path, "PRAGMA integrity_check") == [("ok",)]
-    assert rows_of(db_path, "PRAGMA foreign_key_check") == []
+    check_sqlite_file(url)
     with Store.open(url) as store:
         metric_steps = store.metric_history("crash", "m7").steps
         checkpoints = store.list_checkpoints("crash")
@@ -945,10 +1048,10 @@ def test_sigkill_mid_write_leaves_every_commit_and_no_half_checkpoint(db_path, h
             assert store.load_checkpoint(checkpoint) == blob(
                 f"state-{checkpoint.step}", CRASH_CHECKPOINT_BYTES
             )
-    per_step = rows_of(db_path, "SELECT DISTINCT count(*) FROM metrics GROUP BY step")
+    per_step = sql_rows(url, "SELECT DISTINCT count(*) FROM metrics GROUP BY step")
     assert per_step == [(CRASH_METRICS,)]  # no batch half-written
     orphans = "SELECT count(*) FROM checkpoint_blobs WHERE checkpoint_id NOT IN (SELECT id FROM checkpoints)"
-    assert rows_of(db_path, orphans) == [(0,)]
+    assert sql_rows(url, orphans) == [(0,)]
 
 
 # ---------------------------------------------------------------------------------------
@@ -964,17 +1067,26 @@ def invoke(*args: str):
     return CliRunner().invoke(app, list(args))
 
 
-def test_db_upgrade_creates_the_schema_once(db_path):
-    first = invoke("db", "upgrade", "--store", str(db_path))
+def test_db_upgrade_creates_the_schema_once(empty_url):
+    shown = display_url(empty_url)
+    first = invoke("db", "upgrade", "--store", empty_url)
     assert first.exit_code == 0, first.output
-    assert first.stdout.strip() == f"sqlite:///{db_path}: created schema {SCHEMA_REVISION}"
-    again = invoke("db", "upgrade", "--store", f"sqlite:///{db_path}")
+    assert first.stdout.strip() == f"{shown}: created schema {SCHEMA_REVISION}"
+    again = invoke("db", "upgrade", "--store", empty_url)
     assert again.exit_code == 0 and "is current; nothing to do" in again.stdout
-    current = invoke("db", "current", "--store", str(db_path))
+    current = invoke("db", "current", "--store", empty_url)
     assert current.exit_code == 0
-    assert current.stdout.strip() == f"sqlite:///{db_path}: schema {SCHEMA_REVISION} (current)"
-    as_json = invoke("db", "current", "--store", str(db_path), "--json")
+    assert current.stdout.strip() == f"{shown}: schema {SCHEMA_REVISION} (current)"
+    as_json = invoke("db", "current", "--store", empty_url, "--json")
     assert '"state": "current"' in as_json.stdout
+
+
+def test_a_plain_path_is_a_sqlite_store(db_path):
+    first = invoke("db", "upgrade", "--store", str(db_path))
+    assert (
+        first.exit_code == 0
+        and first.stdout.strip() == f"sqlite:///{db_path}: created schema {SCHEMA_REVISION}"
+    )
 
 
 def test_db_current_does_not_create_a_store(db_path):

@@ -101,11 +101,18 @@ def _is_transient(exc: DBAPIError) -> bool:
     return state in _TRANSIENT_SQLSTATES or "database is locked" in str(orig)
 
 
+def _first_line(error: BaseException) -> str:
+    """A database error's message without what follows its first line (PostgreSQL adds the
+    statement's text and a caret under the failing position)."""
+    lines = str(error).strip().splitlines()
+    return lines[0].strip() if lines else ""
+
+
 def _translate(exc: SQLAlchemyError, url: str) -> StoreError:
     """A navrl error for a database error, without the SQL statement and its parameters."""
     where = display_url(url)
     if isinstance(exc, DBAPIError):
-        reason = str(exc.orig).strip() or type(exc.orig).__name__
+        reason = _first_line(exc.orig) or type(exc.orig).__name__
         if _is_transient(exc):
             return StoreBusyError(f"store {where} is locked by another process ({reason})")
         if isinstance(exc, IntegrityError):
@@ -121,7 +128,7 @@ def _translate(exc: SQLAlchemyError, url: str) -> StoreError:
 
 
 def _open_error(exc: SQLAlchemyError, url: str) -> StoreOpenError:
-    reason = str(exc.orig).strip() if isinstance(exc, DBAPIError) else str(exc)
+    reason = _first_line(exc.orig if isinstance(exc, DBAPIError) else exc)
     path = sqlite_path(url)
     if path is None:
         hint = "check the URL, that the database server is up and that you may connect"

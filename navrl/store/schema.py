@@ -16,6 +16,9 @@ from navrl.store.urls import STORE_ENV, display_url, resolve_store_url, sqlite_p
 
 #: The schema revision this navrl reads and writes: the head of ``migrations/versions``.
 SCHEMA_REVISION = "0004"
+#: The key of the PostgreSQL advisory lock that schema changes hold (any fixed 64-bit number;
+#: these are the bytes of "navrl-sc").
+SCHEMA_LOCK_KEY = 0x6E6176726C2D7363
 #: Where the Alembic environment and revisions live (shipped inside the package).
 MIGRATIONS_DIR = Path(__file__).with_name("migrations")
 
@@ -108,6 +111,7 @@ def _migrate(engine: Engine, url: str) -> tuple[SchemaStatus, SchemaStatus]:
     from alembic import command  # imported here: only migrations need alembic's machinery
 
     with engine.execution_options(**{_WRITE: True}).connect() as connection, connection.begin():
+        _lock_schema(connection)
         before = _schema_status(connection, url)  # under the lock: another process may have upgraded
         if before.state in ("ahead", "unknown"):
             raise SchemaVersionError(before.describe())
@@ -116,6 +120,19 @@ def _migrate(engine: Engine, url: str) -> tuple[SchemaStatus, SchemaStatus]:
             _check_foreign_keys(connection, url)
         after = _schema_status(connection, url)
     return before, after
+
+
+def _lock_schema(connection: Connection) -> None:
+    """Hold the schema lock until the transaction ends, so that processes creating or upgrading
+    one store at once do it one after the other (each then finds the work done).
+
+    SQLite's BEGIN IMMEDIATE already is that lock. PostgreSQL takes no lock that spans tables
+    that do not exist yet: two processes creating the schema at once both run CREATE TABLE and
+    the second fails ("duplicate key value violates unique constraint pg_type_typname_nsp_index",
+    measured: 12 failures in 5 rounds of 8 processes). A transaction-scoped advisory lock
+    serialises them and is released by the commit, the rollback, or a dropped connection."""
+    if connection.dialect.name == "postgresql":
+        connection.execute(sa.text("SELECT pg_advisory_xact_lock(:key)"), {"key": SCHEMA_LOCK_KEY})
 
 
 def _check_foreign_keys(connection: Connection, url: str) -> None:
