@@ -23,7 +23,7 @@ import difflib
 import json
 import math
 import statistics
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -45,9 +45,9 @@ METRICS: dict[str, bool | None] = {
 """Evaluation metrics a comparison can rank by, and whether higher is better (None: neither —
 fewer steps or a shorter path also come from crashing early)."""
 SOURCES = ("auto", "test", "final", "best")
-RUN_KEYS = ("status", "name", "tag", "world", "seed")
+RUN_KEYS = ("status", "name", "tag", "world", "seed", "sweep")
 """Filter keys besides the settings (the dotted keys of `navrl config keys`): a run's status,
-name, a tag, and short forms of sim.world and train.seed."""
+name, a tag, short forms of sim.world and train.seed, and the sweep whose trial it is."""
 SEED_KEY = "train.seed"
 WORKING_SUCCESS = 0.9
 """A run has a working controller from its first periodic evaluation at this success or better."""
@@ -247,8 +247,10 @@ class Filter:
     value: Any
     negate: bool
 
-    def matches(self, run: Run) -> bool:
-        if self.key == "tag":
+    def matches(self, run: Run, sweep_runs: Mapping[str, set[int]] | None = None) -> bool:
+        if self.key == "sweep":
+            found = run.id in (sweep_runs or {}).get(str(self.value), set())
+        elif self.key == "tag":
             found = any(_equal(t, self.value) for t in run.tags)
         elif self.key in RUN_KEYS:
             found = _equal(getattr(run, self.key), self.value)
@@ -309,7 +311,12 @@ def select_runs(
         runs = list({r.id: r for r in runs}.values())  # an id and a name of the same run
     keys = {k for r in runs for k in flatten(r.config)}
     filters = parse_filters(where, keys)
-    chosen = [r for r in runs if all(f.matches(r) for f in filters)]
+    sweep_runs = {  # an unknown sweep is an error naming the sweeps there are
+        str(f.value): {t.run.id for t in store.get_sweep(str(f.value)).trials if t.run is not None}
+        for f in filters
+        if f.key == "sweep"
+    }
+    chosen = [r for r in runs if all(f.matches(r, sweep_runs) for f in filters)]
     if not chosen:
         what = "the store has no runs" if not runs else "no run matches " + " and ".join(where)
         raise NavrlError(f"nothing to {purpose}: {what}")

@@ -64,8 +64,6 @@ def create_run(
     learner larger than this machine's memory, or a mirror the sensor or the action table
     cannot have, or a source of weights (``init.run``) that does not fit, fails before anything
     is stored."""
-    from navrl.config import build_run_config, to_dict
-
     options = {
         key: value
         for key, value in (
@@ -80,8 +78,23 @@ def create_run(
         )
         if value is not None
     }
+    cfg = checked_config(store, options=options, config_file=config_file, overrides=overrides or [])
+    return store.create_run(**run_columns(cfg), name=name)
+
+
+def checked_config(
+    store: Store,
+    *,
+    options: dict[str, Any],
+    config_file: str | Path | None = None,
+    overrides: Iterable[str] = (),
+):
+    """The config of a run to create (defaults < ``config_file`` < ``options``, dotted keys <
+    ``overrides``), checked as :func:`create_run` checks it; nothing is stored."""
+    from navrl.config import build_run_config
+
     cfg = build_run_config(
-        file=None if config_file is None else str(config_file), options=options, overrides=overrides or []
+        file=None if config_file is None else str(config_file), options=options, overrides=overrides
     )
     if cfg.env == "nav":
         cfg = _checked_nav(cfg)
@@ -94,14 +107,20 @@ def create_run(
         from navrl.finetune import pin_source  # torch: only for a run that starts from another's weights
 
         cfg = pin_source(store, cfg)
-    return store.create_run(
-        algo=cfg.algo,
-        world=cfg.world,
-        config=to_dict(cfg),
-        seed=cfg.train.seed,
-        steps_planned=cfg.train.steps,
-        name=name,
-    )
+    return cfg
+
+
+def run_columns(cfg) -> dict[str, Any]:
+    """The :meth:`Store.create_run` arguments of a run of config ``cfg`` (all but its name)."""
+    from navrl.config import to_dict
+
+    return {
+        "algo": cfg.algo,
+        "world": cfg.world,
+        "config": to_dict(cfg),
+        "seed": cfg.train.seed,
+        "steps_planned": cfg.train.steps,
+    }
 
 
 def init_options(init_from: str | None) -> list[tuple[str, str]]:

@@ -10,7 +10,7 @@ import importlib
 from navrl.cli.app import app
 
 # Importing a group's module registers its commands; typer lists them in registration order.
-for _group in ("worlds", "db", "runs", "training", "evaluation", "compare", "export", "render"):
+for _group in ("worlds", "db", "runs", "training", "evaluation", "compare", "sweep", "export", "render"):
     importlib.import_module(f"navrl.cli.{_group}")
 
 

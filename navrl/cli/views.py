@@ -517,3 +517,61 @@ def print_training_result(run, result, train_cfg, recent_success: list[float]) -
             result.evaluation.to_dict(),
             title=f"validation at {result.step:,} steps (navrl eval {run.id} reports on test episodes)",
         )
+
+
+SWEEP_STATES = ("running", "pending", "interrupted", "finished", "failed", "missing")
+
+
+def _sweep_points_table(summaries, best, *, title: str) -> Table:
+    table = Table("point", "settings", "seeds", "score (mean)", "test success", title=title)
+    for p in summaries:
+        counts = {s: p.states.count(s) for s in SWEEP_STATES if s in p.states}
+        seeds = " ".join(f"{n} {state}" for state, n in counts.items())
+        score = "" if p.score is None else f"{p.score:.3f} (n={len(p.scores)})"
+        test = "" if not p.test else f"{sum(p.test) / len(p.test):.1%} (n={len(p.test)})"
+        mark = " ★" if best is not None and p.index == best.index else ""
+        table.add_row(f"{p.index}{mark}", escape(p.describe()), seeds, score, test)
+    return table
+
+
+def _sweep_counts(summaries) -> str:
+    states = [s for p in summaries for s in p.states]
+    return ", ".join(f"{states.count(s)} {s}" for s in SWEEP_STATES if s in states) or "no trials yet"
+
+
+def sweep_progress(summaries, name: str, workers: int):
+    """The live display of a running sweep: its trials' states and the best point so far."""
+    from rich.console import Group as RichGroup
+    from rich.text import Text
+
+    from navrl.sweep import best_point
+
+    best = best_point(summaries)
+    line = f"sweep {name}: {_sweep_counts(summaries)}; {workers} at a time"
+    if best is not None:
+        line += f"; best so far: {best.describe()} ({best.score:.3f})"
+    return RichGroup(Text(line), _sweep_points_table(summaries, best, title=""))
+
+
+def print_sweep(sw, summaries, best) -> None:
+    spec = sw.spec
+    console.print(
+        f"sweep [bold]{escape(sw.name)}[/] ({spec['search']}, seeds {', '.join(map(str, spec['seeds']))}; "
+        f"score: best {escape(spec['metric'])}): {_sweep_counts(summaries)}",
+        highlight=False,
+        soft_wrap=True,
+    )
+    console.print(_sweep_points_table(summaries, best, title=""))
+    if best is not None:
+        console.print(f"best settings: {escape(best.describe())} (score {best.score:.3f})", highlight=False)
+    console.print(f"compare the trials: navrl compare --where sweep={escape(sw.name)}", highlight=False)
+
+
+def print_sweep_list(rows) -> None:
+    table = Table("sweep", "search", "trials", "states", "created")
+    for sw, states in rows:
+        counts = ", ".join(f"{states.count(s)} {s}" for s in SWEEP_STATES if s in states)
+        table.add_row(
+            escape(sw.name), sw.spec["search"], str(len(states)), counts, f"{sw.created_at:%Y-%m-%d %H:%M}"
+        )
+    console.print(table)

@@ -38,9 +38,12 @@ from navrl.store.records import (
     MetricSeries,
     Run,
     SchemaStatus,
+    Sweep,
+    SweepTrial,
 )
 from navrl.store.schema import SCHEMA_REVISION, schema_status, upgrade
 from navrl.store.store import Store
+from navrl.store.sweeps import SweepNotFoundError
 from navrl.store.urls import DEFAULT_STORE_PATH, STORE_ENV, display_url, resolve_store_url
 
 __all__ = [
@@ -70,6 +73,9 @@ __all__ = [
     "StoreError",
     "StoreOpenError",
     "StoreValueError",
+    "Sweep",
+    "SweepNotFoundError",
+    "SweepTrial",
     "display_url",
     "resolve_store_url",
     "schema_status",

@@ -273,3 +273,36 @@ class EvaluationEpisode(Base):
     path_length_m: Mapped[float] = mapped_column(Double)
     optimal_distance_m: Mapped[float | None] = mapped_column(Double)
     """Shortest start-to-goal distance (m) the SPL is measured against; None when unknown."""
+
+
+class Sweep(Base):
+    """A sweep: a space of settings, tried over seeds; each trial is an ordinary run."""
+
+    __tablename__ = "sweeps"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(NAME_LENGTH), unique=True)
+    spec: Mapped[dict[str, Any]]
+    """The space, the search, the seeds and the base settings (``navrl.sweep.SweepSpec``)."""
+    created_at: Mapped[datetime]
+    navrl_version: Mapped[str] = mapped_column(String(64))
+
+
+class SweepTrial(Base):
+    """One trial of a sweep: one point of its space with one seed, trained as run ``run_id``."""
+
+    __tablename__ = "sweep_trials"
+    __table_args__ = (CheckConstraint("attempts >= 0", name="attempts"),)
+
+    sweep_id: Mapped[int] = mapped_column(ForeignKey("sweeps.id", ondelete="CASCADE"), primary_key=True)
+    point: Mapped[int] = mapped_column(Integer, primary_key=True)
+    """The point's number in the sweep (0, 1, ...): the settings its seeds share."""
+    seed: Mapped[int] = mapped_column(BigInteger, primary_key=True)
+    settings: Mapped[dict[str, Any]]
+    """The point's settings, dotted key -> value (and ``variant``: its label, when named)."""
+    run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="SET NULL"), index=True)
+    """The trial's run; null once that run was deleted (continuing the sweep makes it again)."""
+    attempts: Mapped[int] = mapped_column(Integer)
+    """How many times a worker started (or restarted) the trial."""
+    error: Mapped[str | None] = mapped_column(Text)
+    """Why the last attempt failed, in one line; null when it did not."""

@@ -188,3 +188,29 @@ class SchemaStatus:
 
 RunRef = int | str | Run
 CheckpointRef = int | Checkpoint
+
+
+@dataclass(frozen=True)
+class SweepTrial:
+    """One trial of a sweep: a point of its space with one seed, and the run that trains it."""
+
+    point: int
+    seed: int
+    settings: dict[str, Any]
+    """The point's settings (dotted key -> value; ``variant`` names a labelled variant)."""
+    run: Run | None
+    """The trial's run; None once it was deleted (continuing the sweep makes it again)."""
+    attempts: int
+    error: str | None
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A stored sweep and its trials, in (point, seed) order."""
+
+    id: int
+    name: str
+    spec: dict[str, Any]
+    created_at: datetime
+    navrl_version: str
+    trials: tuple[SweepTrial, ...] = field(default=())

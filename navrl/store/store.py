@@ -26,7 +26,7 @@ import sqlalchemy as sa
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
-from navrl.store import checkpoints, evaluations, metrics, models, runs
+from navrl.store import checkpoints, evaluations, metrics, models, runs, sweeps
 from navrl.store.checkpoints import _checkpoint_id
 from navrl.store.errors import (
     CheckpointNotFoundError,
@@ -46,6 +46,7 @@ from navrl.store.records import (
     Run,
     RunRef,
     RunStatus,
+    Sweep,
 )
 from navrl.store.schema import SCHEMA_REVISION
 from navrl.store.transactions import Transactions, open_engine
@@ -468,3 +469,38 @@ class Store:
         """The per-episode rows of an evaluation, in episode order."""
         evaluation_id = evaluation.id if isinstance(evaluation, Evaluation) else evaluation
         return self._read(lambda s: evaluations.episodes(s, evaluation_id, url=self.url))
+
+    # -- sweeps ---------------------------------------------------------------------------
+
+    def create_sweep(
+        self, name: str, spec: Mapping[str, Any], trials: Sequence[sweeps.NewTrialSpec] = ()
+    ) -> Sweep:
+        """Store sweep ``name`` (its ``spec``: plain data) with its first trials, each a new run
+        (``trials``: point, seed, settings, and the run's create_run arguments), all or nothing."""
+        name = sweeps.check_sweep_name(name)
+        rows = self._trial_rows(trials)
+        return self._write(lambda s: sweeps.create_sweep(s, name, spec, rows, self._rng, url=self.url))
+
+    def add_sweep_trials(self, name: str, trials: Sequence[sweeps.NewTrialSpec]) -> Sweep:
+        """Add trials to sweep ``name`` (as :meth:`create_sweep`), all or nothing."""
+        rows = self._trial_rows(trials)
+        return self._write(lambda s: sweeps.add_trials(s, name, rows, self._rng, url=self.url))
+
+    @staticmethod
+    def _trial_rows(trials: Sequence[sweeps.NewTrialSpec]) -> list[sweeps.NewTrial]:
+        return [
+            (point, seed, settings, runs.new_run_columns(**{"tags": (), "notes": "", "name": None, **run}))
+            for point, seed, settings, run in trials
+        ]
+
+    def get_sweep(self, name: str) -> Sweep:
+        """Sweep ``name`` with its trials and their runs."""
+        return self._read(lambda s: sweeps.get_sweep(s, name, url=self.url))
+
+    def list_sweeps(self) -> list[Sweep]:
+        """Every sweep, in the order they were created."""
+        return self._read(sweeps.list_sweeps)
+
+    def record_trial_attempt(self, name: str, point: int, seed: int, *, error: str | None = None) -> None:
+        """A worker starts a trial of sweep ``name`` (attempts + 1), or (``error``) its attempt failed."""
+        self._write(lambda s: sweeps.record_attempt(s, name, point, seed, error, url=self.url))

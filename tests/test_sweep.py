@@ -1,0 +1,280 @@
+"""navrl sweep: the space (axes, variants, seeds, searches), bad input, trials on a real local
+Ray, continuing an interrupted sweep, a worker killed mid-trial, and the store on PostgreSQL."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from navrl.errors import NavrlError
+from navrl.store import Store
+from navrl.sweep import Axis, SweepSpec, build_spec, parse_seeds, parse_set, parse_variant, split_values
+from tests.helpers import TINY, cli
+from tests.postgres import BACKENDS, backend_url
+
+NAVRL = [sys.executable, "-m", "navrl.cli"]
+
+
+# -- the space ------------------------------------------------------------------------------
+
+
+def test_set_items_are_fixed_values_axes_or_ranges():
+    assert parse_set("dqn.lr=3e-4") == ("dqn.lr", "3e-4")
+    assert parse_set("dqn.double=false,true") == Axis("dqn.double", values=(False, True))
+    assert parse_set("sim.worlds=[['boxes', 1]],[['maze', 1]]").values == ([["boxes", 1]], [["maze", 1]])
+    assert parse_set("dqn.lr=log:1e-4..1e-3") == Axis("dqn.lr", low=1e-4, high=1e-3, log=True)
+    assert parse_set("dqn.batch_size=32..256") == Axis("dqn.batch_size", low=32, high=256, integer=True)
+    assert split_values('a,"b,c",[1, 2],{x = 1, y = 2}') == ["a", '"b,c"', "[1, 2]", "{x = 1, y = 2}"]
+
+
+@pytest.mark.parametrize(
+    ("item", "message"),
+    [
+        ("dqn.double=", "no values"),
+        ("dqn.double=true,", "an empty value"),
+        ("dqn.double=,", "an empty value"),
+        ("dqn.double=true,true", "appears twice"),
+        ("noequals", "not of the form"),
+        ("dqn.lr=1e-3..1e-4", "low < high"),
+        ("dqn.lr=log:0..1e-4", "low > 0"),
+    ],
+)
+def test_bad_set_items_are_one_clear_error(item, message):
+    with pytest.raises(NavrlError, match=message):
+        parse_set(item)
+
+
+def test_seeds_and_variants():
+    assert parse_seeds("1-3,7,2") == (1, 2, 3, 7)
+    assert parse_variant("no-replay: dqn.replay.enabled=false dqn.double=false").settings == (
+        ("dqn.replay.enabled", False),
+        ("dqn.double", False),
+    )
+    assert parse_variant("default:").settings == ()
+    for bad in ("x-y", "a,b", ""):
+        with pytest.raises(NavrlError, match="--seeds"):
+            parse_seeds(bad)
+    with pytest.raises(NavrlError, match="LABEL: key=value"):
+        parse_variant("no label here")
+
+
+def test_a_grid_is_the_product_of_variants_and_axes_and_random_points_are_seeded():
+    spec = build_spec(
+        sets=["dqn.double=false,true", "dqn.lr=1e-3", "dqn.batch_size=32,64,128"],
+        variants=["a: dqn.dueling=false", "b:"],
+        seeds="1-2",
+    )
+    points = spec.grid_points()
+    assert spec.n_points == len(points) == 12 and spec.fixed == ("dqn.lr=1e-3",)
+    assert points[0] == {"variant": "a", "dqn.dueling": False, "dqn.double": False, "dqn.batch_size": 32}
+    assert SweepSpec.from_dict(json.loads(json.dumps(spec.to_dict()))) == spec  # as the store keeps it
+    drawn = build_spec(sets=["dqn.lr=log:1e-4..1e-2", "dqn.double=false,true"], samples=20)
+    assert drawn.search == "random" and drawn.random_points() == drawn.random_points()
+    assert all(1e-4 <= p["dqn.lr"] <= 1e-2 for p in drawn.random_points())
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({}, "nothing to sweep"),
+        ({"sets": ["dqn.lr=1e-4..1e-3"]}, "a range has no grid"),
+        ({"sets": ["dqn.lr=1,2"], "search": "optuna"}, "--samples N"),
+        ({"sets": ["dqn.lr=1,2"], "search": "bayes", "samples": 2}, "--search must be one of"),
+        ({"sets": ["dqn.lr=1,2", "dqn.lr=3"]}, "given twice"),
+        ({"sets": ["dqn.lr=1,2"], "variants": ["v: dqn.lr=3"]}, "set it in one place"),
+        ({"sets": ["dqn.lr=1,2"], "variants": ["v:", "v:"]}, "same label"),
+        ({"sets": ["dqn.batch_size=" + ",".join(map(str, range(1, 202)))], "seeds": "1-50"}, "at most"),
+    ],
+)
+def test_bad_spaces_are_one_clear_error(options, message):
+    with pytest.raises(NavrlError, match=message):
+        build_spec(**options)
+
+
+# -- bad input from the command line: one line, exit 1, nothing stored ------------------------
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--set", "dqn.dubble=false,true"], "unknown setting 'dqn.dubble'; did you mean 'dqn.double'?"),
+        (["--set", "dqn.double="], "no values"),
+        (["--set", "dqn.double=false,true", "--world", "nowhere,boxes"], "nowhere"),
+        (["--set", "dqn.double=false,true", "--address", "ADDRESS"], "no Ray cluster answers there"),
+        (["--set", "dqn.double=false,true", "--address", "ray://ADDRESS"], "no Ray cluster answers there"),
+    ],
+)
+def test_bad_sweeps_print_one_line_and_store_nothing(tmp_path, args, message):
+    db = tmp_path / "s.db"
+    args = [a.replace("ADDRESS", f"127.0.0.1:{free_port()}") for a in args]
+    code, out = cli("sweep", "bad", *args, "--store", str(db))
+    assert code == 1 and message in out and out.count("\n") == 1, out
+    if db.exists():
+        with Store.open(str(db)) as store:
+            assert store.list_sweeps() == [] and store.list_runs() == []
+
+
+def test_a_store_whose_server_is_down_is_one_line(tmp_path):
+    url = f"postgresql+psycopg://nobody@127.0.0.1:{free_port()}/navrl"
+    code, out = cli("sweep", "bad", "--set", "dqn.double=false,true", "--store", url)
+    assert code == 1 and "cannot open store" in out and "Connection refused" in out and out.count("\n") == 1
+
+
+def test_continuing_a_sweep_that_does_not_exist_or_redefining_one_is_refused(tmp_path):
+    db = str(tmp_path / "s.db")
+    Store.open(db).close()
+    code, out = cli("sweep", "ghost", "--store", db)
+    assert code == 1 and "no sweep 'ghost'" in out
+    code, out = cli("sweep", "show", "--store", db)
+    assert code == 1 and "name the sweep" in out
+    code, out = cli("sweep", "show", "ghost", "--store", db)
+    assert code == 1 and "no sweep 'ghost'" in out
+
+
+# -- on a real local Ray --------------------------------------------------------------------
+
+
+def navrl(*args: str, cwd: Path, check: bool = True) -> subprocess.CompletedProcess:
+    done = subprocess.run([*NAVRL, *args], capture_output=True, text=True, cwd=cwd, timeout=600)
+    if check:
+        assert done.returncode == 0, done.stderr
+    return done
+
+
+@pytest.fixture(params=BACKENDS)
+def store_url(request, tmp_path):
+    with backend_url(request.param, tmp_path) as url:
+        yield url
+
+
+def test_the_acceptance_sweep_finishes_four_tagged_runs_and_compare_prints_them(tmp_path, store_url):
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY)
+    sweep = [
+        "sweep", "abl", "--set", "dqn.double=false,true", "--seeds", "1-2", "--steps", "600",
+        "--workers", "2", "--config", str(config), "--test-episodes", "3", "--store", store_url,
+    ]  # fmt: skip
+    done = navrl(*sweep, cwd=tmp_path)
+    assert "best settings: dqn.double=" in done.stdout and "4 finished" in done.stdout
+    with Store.open(store_url) as store:
+        runs = store.list_runs(tag="abl")
+        assert len(runs) == 4 and {r.status for r in runs} == {"finished"}
+        assert sorted((r.config["dqn"]["double"], r.seed) for r in runs) == [
+            (False, 1), (False, 2), (True, 1), (True, 2)
+        ]  # fmt: skip
+        sweep_record = store.get_sweep("abl")
+        assert [t.attempts for t in sweep_record.trials] == [1, 1, 1, 1]
+        assert all(len(store.list_evaluations(r.id)) > 1 for r in runs)  # periodic + the test episodes
+    compared = navrl("compare", "--where", "sweep=abl", "--store", store_url, "--json", cwd=tmp_path)
+    assert sorted(r["name"] for r in json.loads(compared.stdout)["runs"]) == sorted(r.name for r in runs)
+    shown = json.loads(navrl("sweep", "show", "abl", "--store", store_url, "--json", cwd=tmp_path).stdout)
+    assert [p["states"] for p in shown["points"]] == [["finished", "finished"]] * 2
+    assert shown["best"]["score"] == max(p["score"] for p in shown["points"])
+    again = navrl("sweep", "abl", "--store", store_url, cwd=tmp_path)  # nothing left to do
+    assert "4 finished" in again.stdout
+    with Store.open(store_url) as store:
+        assert [t.attempts for t in store.get_sweep("abl").trials] == [1, 1, 1, 1]
+
+
+def _wait_for(predicate, timeout_s: float = 240.0, what: str = "the condition"):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _running_trial(store_url: str, min_steps: int):
+    with Store.open(store_url) as store:
+        for run in store.list_runs(status="running"):
+            if run.steps_done >= min_steps and run.pid is not None:
+                return run
+    return None
+
+
+SLOW_TINY = TINY.replace("checkpoint_every = 400", "checkpoint_every = 200")
+
+
+def test_a_worker_killed_mid_trial_is_retried_and_resumes_without_duplicated_metrics(tmp_path):
+    db = str(tmp_path / "s.db")
+    config = tmp_path / "tiny.toml"
+    config.write_text(SLOW_TINY)
+    sweep = subprocess.Popen(
+        [*NAVRL, "sweep", "kill", "--set", "dqn.double=false,true", "--steps", "3000", "--workers", "1",
+         "--config", str(config), "--store", db, "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+    )  # fmt: skip
+    victim = _wait_for(lambda: _running_trial(db, 400), what="a trial past its first checkpoints")
+    assert victim.pid != sweep.pid  # the trial runs in a Ray worker, not in the sweep's process
+    os.kill(victim.pid, signal.SIGKILL)
+    out, err = sweep.communicate(timeout=600)
+    assert sweep.returncode == 0, err
+    report = json.loads(out)
+    assert report["failed"] == [] and [t["status"] for t in report["trials"]] == ["finished", "finished"]
+    attempts = {t["run"]: t["attempts"] for t in report["trials"]}
+    assert attempts[victim.name] == 2 and sorted(attempts.values()) == [1, 2]
+    with Store.open(db) as store:
+        for run in store.list_runs():
+            assert run.steps_done == 3000
+            for key in ("eval/success_rate", "train/episode_return", "time/wall_s"):
+                steps = store.metric_history(run.id, key).steps
+                assert len(steps) == len(set(steps)) and list(steps) == sorted(steps), (run.name, key)
+            assert store.metric_history(run.id, "eval/success_rate").steps[-1] == 3000
+            for checkpoint in store.list_checkpoints(run.id):  # every stored part's sha256 checked
+                for part in ("state", "weights"):
+                    if getattr(checkpoint, part) is not None:
+                        store.load_checkpoint(checkpoint, part)
+
+
+def test_an_interrupted_sweep_continues_where_it_stopped(tmp_path):
+    db = str(tmp_path / "s.db")
+    config = tmp_path / "tiny.toml"
+    config.write_text(SLOW_TINY)
+    args = ["sweep", "cont", "--set", "dqn.double=false,true", "--seeds", "1", "--steps", "3000",
+            "--workers", "1", "--config", str(config), "--store", db]  # fmt: skip
+    sweep = subprocess.Popen([*NAVRL, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = _wait_for(lambda: _running_trial(db, 400), what="the first trial past a checkpoint")
+    sweep.send_signal(signal.SIGINT)  # Ctrl-C
+    _, err = sweep.communicate(timeout=120)
+    assert sweep.returncode == 130 and "navrl sweep cont" in err and "Traceback" not in err, err
+    with Store.open(db) as store:
+        stopped = store.get_run(first.id)
+        assert stopped.status in ("interrupted", "running") and 400 <= stopped.steps_done < 3000
+    code = navrl("sweep", "cont", "--store", db, "--json", cwd=tmp_path)
+    report = json.loads(code.stdout)
+    assert [t["status"] for t in report["trials"]] == ["finished", "finished"]
+    with Store.open(db) as store:
+        steps = store.metric_history(first.id, "eval/success_rate").steps
+        assert len(steps) == len(set(steps)) and steps[-1] == 3000
+
+
+def test_an_optuna_search_asks_points_and_stores_each_as_trials(tmp_path, store_url):
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY)
+    navrl(
+        "sweep", "tpe", "--set", "dqn.lr=log:1e-4..1e-2", "--set", "dqn.double=false,true",
+        "--search", "optuna", "--samples", "3", "--seeds", "1", "--steps", "400", "--workers", "2",
+        "--config", str(config), "--store", store_url, cwd=tmp_path,
+    )  # fmt: skip
+    with Store.open(store_url) as store:
+        trials = store.get_sweep("tpe").trials
+        assert [t.point for t in trials] == [0, 1, 2]
+        assert all(1e-4 <= t.settings["dqn.lr"] <= 1e-2 for t in trials)
+        assert all(t.run.config["dqn"]["lr"] == t.settings["dqn.lr"] for t in trials)
+        assert {t.run.status for t in trials} == {"finished"}
