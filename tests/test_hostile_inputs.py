@@ -77,6 +77,7 @@ FILE_OPTIONS = {
     ("render", "-o"): "output",
     ("create", "--config"): "input",
     ("train", "--config"): "input",
+    ("sweep", "--config"): "input",
 }
 
 
