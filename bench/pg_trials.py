@@ -102,7 +102,7 @@ def main() -> None:
     parser.add_argument("--no-kill", action="store_true", help="Leave every worker alone.")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as scratch:
-        pg_dir = Path(scratch) / "pg"
+        pg_dir = Path(tempfile.mkdtemp(prefix="navrl-pg-"))  # its own: the server's user must reach it
         server = args.url
         if server is None:
             started = subprocess.run(

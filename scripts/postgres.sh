@@ -3,7 +3,8 @@
 #   URL=$(bash scripts/postgres.sh start DIR)   # initdb + start on a free loopback port; prints the URL
 #   bash scripts/postgres.sh stop DIR           # stop it and delete DIR
 # Uses Debian's postgresql package (installed by .ci/run when absent). Trust authentication on
-# 127.0.0.1 only, fsync off: a scratch server for tests, never for data worth keeping.
+# 127.0.0.1 only, fsync off: a scratch server for tests, never for data worth keeping. As root,
+# DIR is given to the postgres user, who must be able to reach it (mktemp -d makes such a DIR).
 set -euo pipefail
 command=${1:?usage: postgres.sh start|stop DIR}
 dir=${2:?usage: postgres.sh start|stop DIR}
