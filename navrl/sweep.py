@@ -25,6 +25,7 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import signal
 import socket
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -44,6 +45,10 @@ RESERVED_NAMES = ("show", "list")
 WORKER_RETRIES = 3
 #: Most trials one sweep may hold (a grid grows fast: say so before storing thousands of runs).
 MAX_TRIALS = 10_000
+#: How long Ctrl-C waits for the running trials to checkpoint and stop before Ray kills them.
+STOP_WAIT_S = 60.0
+#: How often a running trial asks the store whether its sweep was stopped.
+STOP_POLL_S = 2.0
 #: How long a connection to a Ray address may take before it is called dead.
 CONNECT_TIMEOUT_S = 5.0
 
@@ -482,10 +487,20 @@ class PointSummary:
         return f"{label}: {pairs}" if label and pairs else (label or pairs or "base")
 
 
-def summarize(store: Store, sweep: Sweep) -> list[PointSummary]:
-    """Each point with its trials' states and scores, in point order."""
+def trial_scores(store: Store, run: Run, metric: str) -> tuple[float | None, float | None]:
+    """(the best value of ``metric`` in ``run``, its latest test success rate), None where absent."""
     from navrl.compare import is_test
 
+    series = store.metric_history(run.id, metric)
+    tested = [e for e in store.list_evaluations(run.id) if is_test(e)]
+    return (max(series.values) if series.values else None, tested[-1].success_rate if tested else None)
+
+
+def summarize(
+    store: Store, sweep: Sweep, *, finished_only: bool = False, cache: dict | None = None
+) -> list[PointSummary]:
+    """Each point with its trials' states and scores, in point order. ``finished_only`` scores
+    only finished trials, whose scores ``cache`` keeps (a live display asks every second)."""
     spec = SweepSpec.from_dict(sweep.spec)
     points: dict[int, list[SweepTrial]] = {}
     for trial in sweep.trials:
@@ -494,14 +509,21 @@ def summarize(store: Store, sweep: Sweep) -> list[PointSummary]:
     for index, trials in sorted(points.items()):
         scores, tests = [], []
         for trial in trials:
-            if trial.run is None:
+            if trial.run is None or (finished_only and trial.run.status != "finished"):
                 continue
-            series = store.metric_history(trial.run.id, spec.metric)
-            if series.values:
-                scores.append(max(series.values))
-            tested = [e for e in store.list_evaluations(trial.run.id) if is_test(e)]
-            if tested:
-                tests.append(tested[-1].success_rate)
+            key = (trial.run.id, trial.run.finished_at)
+            if cache is None or key not in cache:
+                found = trial_scores(store, trial.run, spec.metric)
+                if cache is None:
+                    score, test = found
+                else:
+                    score, test = cache.setdefault(key, found)
+            else:
+                score, test = cache[key]
+            if score is not None:
+                scores.append(score)
+            if test is not None:
+                tests.append(test)
         summaries.append(
             PointSummary(
                 index,
@@ -535,7 +557,7 @@ def run_trial(
     with Store.open(store_url) as store:
         store.record_trial_attempt(sweep, point, seed)
         try:
-            if not _train_trial(store, run_id, test_episodes):
+            if not _train_trial(store, run_id, test_episodes, SweepStop(store, sweep)):
                 return {"ok": False, "error": "interrupted", "interrupted": True}
         except NavrlError as exc:
             message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
@@ -545,14 +567,32 @@ def run_trial(
     return {"ok": True, "error": None}
 
 
-def _train_trial(store: Store, run_id: int, test_episodes: int) -> bool:
-    """Train and test one trial's run; False when a signal stopped it (checkpointed, interrupted)."""
-    import threading
-    from contextlib import nullcontext
+class SweepStop:
+    """The stop flag of a trial: set once the sweep's driver asks its trials to stop (Ctrl-C),
+    read from the store at most every ``every_s`` (the training loop asks at every step). A
+    Ray worker's signals are Ray's, so the request comes through the store, which every
+    worker of a cluster reaches."""
 
+    def __init__(self, store: Store, sweep: str, every_s: float = STOP_POLL_S):
+        self.store, self.sweep, self.every_s = store, sweep, every_s
+        self.signal: int | None = None
+        self._next = time.monotonic() + every_s
+
+    def __bool__(self) -> bool:
+        if self.signal is None and time.monotonic() >= self._next:
+            self._next = time.monotonic() + self.every_s
+            from navrl.store import StoreError
+
+            with suppress(StoreError):  # the store out of reach: the trial's next write says so
+                if self.store.sweep_stop_requested(self.sweep):
+                    self.signal = signal.SIGINT
+        return self.signal is not None
+
+
+def _train_trial(store: Store, run_id: int, test_episodes: int, stop: SweepStop) -> bool:
+    """Train and test one trial's run; False when the sweep was stopped (checkpointed, interrupted)."""
     from navrl.compare import is_test
     from navrl.runs import start_training, train
-    from navrl.stopping import StopFlag, stop_on_signals
     from navrl.store import LEASE_TIMEOUT_S, RunOwnedError
 
     run = store.get_run(run_id)
@@ -568,10 +608,7 @@ def _train_trial(store: Store, run_id: int, test_episodes: int) -> bool:
                     raise
                 time.sleep(10)
                 run = store.get_run(run_id)
-        # Ctrl-C or SIGTERM reaching the worker stops the run as it stops `navrl train`: checkpointed.
-        main = threading.current_thread() is threading.main_thread()
-        with stop_on_signals() if main else nullcontext(StopFlag()) as stop:
-            result = train(trainer, stop)
+        result = train(trainer, stop)  # stopped as Ctrl-C stops `navrl train`: checkpointed
         if result.status == "interrupted":
             return False
     if test_episodes and not any(is_test(e) for e in store.list_evaluations(run_id)):
@@ -679,7 +716,7 @@ def run_sweep(
     address: str | None = None,
     retry_failed: bool = False,
     on_progress: Callable[[Sweep], None] | None = None,
-    poll_s: float = 1.0,
+    poll_s: float = 2.0,
 ) -> SweepRun:
     """Run sweep ``name``'s unfinished trials on Ray, ``workers`` at a time, until every trial
     has finished or failed (failed ones are tried again only with ``retry_failed``)."""
@@ -691,6 +728,7 @@ def run_sweep(
     asked = len({t.point for t in sweep.trials})
     if not queue and (spec.search != "optuna" or asked >= (spec.samples or 0)):
         return SweepRun(sweep, [], time.perf_counter() - start)  # nothing to do: no Ray to start
+    store.request_sweep_stop(name, False)  # a stop asked of an earlier `navrl sweep NAME` is over
     start_ray(address, workers, cpus_per_trial)
     ray = _ray()
     task = ray.remote(run_trial).options(
@@ -725,10 +763,25 @@ def run_sweep(
             if on_progress is not None:
                 on_progress(store.get_sweep(name))
     except BaseException:
-        for ref in running:
-            ray.cancel(ref, force=True)
+        if running:
+            _stop_trials(ray, store, name, running)
         raise
     return SweepRun(store.get_sweep(name), failed, time.perf_counter() - start)
+
+
+def _stop_trials(ray, store: Store, name: str, running: Mapping[Any, Any]) -> None:
+    """Stop the running trials as Ctrl-C stops `navrl train`: ask them through the store
+    (:class:`SweepStop`), give them up to ``STOP_WAIT_S`` to checkpoint and stop (their runs
+    become `interrupted`); then — another Ctrl-C, or the store unreachable — Ray kills what is
+    left, whose runs resume from their last checkpoints."""
+    try:
+        store.request_sweep_stop(name)
+        ray.wait(list(running), num_returns=len(running), timeout=STOP_WAIT_S)
+    except BaseException:  # a second Ctrl-C, or the store gone: kill them now
+        pass
+    for ref in running:
+        with suppress(Exception):
+            ray.cancel(ref, force=True)
 
 
 def _outcome(ray, ref) -> dict[str, Any]:

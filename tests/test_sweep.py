@@ -255,7 +255,8 @@ def test_an_interrupted_sweep_continues_where_it_stopped(tmp_path):
     assert sweep.returncode == 130 and "navrl sweep cont" in err and "Traceback" not in err, err
     with Store.open(db) as store:
         stopped = store.get_run(first.id)
-        assert stopped.status in ("interrupted", "running") and 400 <= stopped.steps_done < 3000
+        # The trial's worker was asked to stop as Ctrl-C stops `navrl train`: it checkpointed.
+        assert stopped.status == "interrupted" and 400 <= stopped.steps_done < 3000
     code = navrl("sweep", "cont", "--store", db, "--json", cwd=tmp_path)
     report = json.loads(code.stdout)
     assert [t["status"] for t in report["trials"]] == ["finished", "finished"]

@@ -177,14 +177,17 @@ def _run(st, name, workers, cpus_per_trial, address, retry_failed, as_json):
     from navrl.cli.views import sweep_progress
 
     live = Live(console=console, refresh_per_second=2, transient=True) if not as_json else None
+    scores: dict = {}  # a finished trial's score, read once
+
+    def on_progress(current) -> None:
+        if live is not None:
+            summaries = sweeps.summarize(st, current, finished_only=True, cache=scores)
+            live.update(sweep_progress(summaries, name, workers))
+
     try:
         if live is not None:
             live.start()
-            live.update(sweep_progress(sweeps.summarize(st, st.get_sweep(name)), name, workers))
-
-        def on_progress(current) -> None:
-            if live is not None:
-                live.update(sweep_progress(sweeps.summarize(st, current), name, workers))
+            on_progress(st.get_sweep(name))
 
         # Ray prints what its workers report (a worker that died, say) on stdout: with --json,
         # stdout holds the JSON alone, so those lines go to stderr.

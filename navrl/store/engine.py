@@ -67,7 +67,11 @@ _DRIVER_PACKAGES = {
 def _create_engine(url: str, *, busy_timeout_s: float, foreign_keys: bool = True) -> Engine:
     where = display_url(url)
     try:
-        engine = sa.create_engine(url)
+        # A server's pooled connections may have been dropped (a restart, an idle timeout): test
+        # each before use and replace a dead one, instead of failing the next write with it.
+        engine = (
+            sa.create_engine(url) if url.startswith("sqlite") else sa.create_engine(url, pool_pre_ping=True)
+        )
     except NoSuchModuleError:
         raise StoreOpenError(
             f"cannot open store {where}: unknown database kind '{make_url(url).drivername}'; "

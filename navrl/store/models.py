@@ -286,6 +286,9 @@ class Sweep(Base):
     """The space, the search, the seeds and the base settings (``navrl.sweep.SweepSpec``)."""
     created_at: Mapped[datetime]
     navrl_version: Mapped[str] = mapped_column(String(64))
+    stop_requested_at: Mapped[datetime | None]
+    """When Ctrl-C asked the sweep's running trials to checkpoint and stop (they poll it); null
+    while it runs."""
 
 
 class SweepTrial(Base):

@@ -504,3 +504,12 @@ class Store:
     def record_trial_attempt(self, name: str, point: int, seed: int, *, error: str | None = None) -> None:
         """A worker starts a trial of sweep ``name`` (attempts + 1), or (``error``) its attempt failed."""
         self._write(lambda s: sweeps.record_attempt(s, name, point, seed, error, url=self.url))
+
+    def request_sweep_stop(self, name: str, stop: bool = True) -> None:
+        """Ask the running trials of sweep ``name`` to checkpoint and stop (they poll
+        :meth:`sweep_stop_requested`); ``stop`` False clears the request."""
+        self._write(lambda s: sweeps.request_stop(s, name, stop, url=self.url))
+
+    def sweep_stop_requested(self, name: str) -> bool:
+        """Whether sweep ``name``'s trials were asked to stop."""
+        return self._read(lambda s: sweeps.stop_requested(s, name, url=self.url))

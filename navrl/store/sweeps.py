@@ -110,7 +110,11 @@ def create_sweep(
     if session.scalar(select(models.Sweep.id).where(models.Sweep.name == name)) is not None:
         raise StoreConflictError(f"store {display_url(url)} already has a sweep named {name!r}")
     row = models.Sweep(
-        name=name, spec=_encode_json(dict(spec), "spec"), created_at=_now(), navrl_version=__version__
+        name=name,
+        spec=_encode_json(dict(spec), "spec"),
+        created_at=_now(),
+        navrl_version=__version__,
+        stop_requested_at=None,
     )
     session.add(row)
     session.flush()
@@ -160,3 +164,12 @@ def record_attempt(
     )
     if session.execute(update(trial).where(where).values(**values)).rowcount != 1:
         raise SweepNotFoundError(f"sweep {name!r} has no trial of point {point} with seed {seed}")
+
+
+def request_stop(session: Session, name: str, stop: bool, *, url: str) -> None:
+    """Ask sweep ``name``'s running trials to stop (``stop``), or clear the request."""
+    _sweep_row(session, name, url=url).stop_requested_at = _now() if stop else None
+
+
+def stop_requested(session: Session, name: str, *, url: str) -> bool:
+    return _sweep_row(session, name, url=url).stop_requested_at is not None
