@@ -23,6 +23,7 @@ finished points again when a sweep continues). Trial state lives in navrl's stor
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import os
 import signal
@@ -414,9 +415,9 @@ def create_sweep(
     if name in RESERVED_NAMES:
         raise NavrlError(f"'{name}' is a command of navrl sweep; name the sweep otherwise")
     if spec.search == "optuna":
-        _check_optuna_space(spec)
+        _require_optuna()
         # Check the base settings now: an optuna sweep's first points are asked only once it runs.
-        _trial_runs(store, name, spec, [(0, _optuna_example(spec))])
+        _trial_runs(store, name, spec, list(enumerate(_optuna_examples(spec))))
         points = []
     else:
         points = spec.grid_points() if spec.search == "grid" else spec.random_points()
@@ -432,22 +433,24 @@ def create_sweep(
     return store.create_sweep(name, spec.to_dict(), trials)
 
 
-def _check_optuna_space(spec: SweepSpec) -> None:
+def _require_optuna() -> None:
     try:
         import optuna  # noqa: F401
     except ImportError:
         raise NavrlError("--search optuna needs Optuna: pip install 'navrl[sweep]'") from None
 
 
-def _optuna_example(spec: SweepSpec) -> dict[str, Any]:
-    point = (
-        {} if not spec.variants else {"variant": spec.variants[0].label, **dict(spec.variants[0].settings)}
-    )
-    for axis in spec.axes:
-        point[axis.key] = (
-            axis.values[0] if not axis.is_range else (round(axis.low) if axis.integer else axis.low)
-        )
-    return point
+def _optuna_examples(spec: SweepSpec) -> list[dict[str, Any]]:
+    """Points an optuna search may ask for, to check before storing it: each variant, each
+    axis at its first value (a range at its ends)."""
+    low = [
+        (a.key, a.values[0] if not a.is_range else (round(a.low) if a.integer else a.low)) for a in spec.axes
+    ]
+    high = [
+        (a.key, a.values[-1] if not a.is_range else (round(a.high) if a.integer else a.high))
+        for a in spec.axes
+    ]
+    return [_point(variant, pairs) for variant in (spec.variants or (None,)) for pairs in (low, high)]
 
 
 # -- scores and progress --------------------------------------------------------------------
@@ -840,7 +843,7 @@ class _Searcher:
             out["variant"] = CategoricalDistribution([v.label for v in self.spec.variants])
         for axis in self.spec.axes:
             if not axis.is_range:
-                out[axis.key] = CategoricalDistribution([_show(v) for v in axis.values])
+                out[axis.key] = CategoricalDistribution([json.dumps(v) for v in axis.values])
             elif axis.integer:
                 out[axis.key] = IntDistribution(round(axis.low), round(axis.high), log=axis.log)
             else:
@@ -848,15 +851,12 @@ class _Searcher:
         return out
 
     def _params(self, settings: Mapping[str, Any]) -> dict[str, Any]:
-        params = {}
-        for key, dist in self.distributions.items():
-            value = settings.get(key)
-            params[key] = (
-                _show(value)
-                if key != "variant" and type(dist).__name__ == "CategoricalDistribution"
-                else value
-            )
-        return params
+        """A stored point as the sampler's parameters (a listed value by its JSON text)."""
+        listed = {a.key for a in self.spec.axes if not a.is_range}
+        return {
+            key: json.dumps(settings.get(key)) if key in listed else settings.get(key)
+            for key in self.distributions
+        }
 
     def _point(self, params: Mapping[str, Any]) -> dict[str, Any]:
         variant = next((v for v in self.spec.variants if v.label == params.get("variant")), None)
@@ -864,7 +864,7 @@ class _Searcher:
         for axis in self.spec.axes:
             value = params[axis.key]
             if not axis.is_range:
-                value = next(v for v in axis.values if _show(v) == value)
+                value = json.loads(value)
             pairs.append((axis.key, value))
         return _point(variant, pairs)
 
@@ -904,8 +904,3 @@ class _Searcher:
         new = _trial_runs(self.store, self.name, self.spec, [(index, self._point(asked.params))])
         updated = self.store.add_sweep_trials(self.name, new)
         return [t for t in updated.trials if t.point == index]
-
-
-def trial_runs(sweep: Sweep) -> list[Run]:
-    """The runs of a sweep's trials (those not deleted)."""
-    return [t.run for t in sweep.trials if t.run is not None]

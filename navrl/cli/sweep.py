@@ -114,6 +114,8 @@ def sweep(
     defining = (
         any(v for v in (sets, variants, samples, search, algo, world, steps, config, grid, test_episodes))
         or seeds != "1"
+        or metric != sweeps.DEFAULT_METRIC
+        or search_seed != 0
     )
     with user_errors():
         sweeps.check_ray(address)  # before the store is opened (or created): a dead address leaves nothing
@@ -130,14 +132,12 @@ def sweep(
                         f"sweep {name!r} exists; `navrl sweep {name}` alone continues it (its space is "
                         "stored), or give a new name for another space"
                     )
-                sweeps.check_ray(address)
             elif not defining:
                 raise NavrlError(
                     f"no sweep {name!r} in the store; create it with settings to sweep: "
                     f"navrl sweep {name} --set key=v1,v2 [--seeds 1-5]"
                 )
             else:
-                sweeps.check_ray(address)
                 spec = sweeps.build_spec(
                     sets=sets or (),
                     variants=variants or (),
