@@ -26,6 +26,7 @@ from navrl.errors import NavrlError
 
 SWEEP_HELP = """Try settings over seeds, every trial an ordinary run in the store, trained on Ray.
 
+\b
     navrl sweep NAME --set key=v1,v2 ... [--seeds 1-5]   create sweep NAME and run it
     navrl sweep NAME                                      continue it (finished trials are kept)
     navrl sweep show NAME                                 its trials and the best settings
