@@ -279,3 +279,23 @@ def test_an_optuna_search_asks_points_and_stores_each_as_trials(tmp_path, store_
         assert all(1e-4 <= t.settings["dqn.lr"] <= 1e-2 for t in trials)
         assert all(t.run.config["dqn"]["lr"] == t.settings["dqn.lr"] for t in trials)
         assert {t.run.status for t in trials} == {"finished"}
+
+
+def test_a_trial_whose_run_was_deleted_gets_a_new_run_when_the_sweep_continues(tmp_path):
+    db = str(tmp_path / "s.db")
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY)
+    navrl("sweep", "redo", "--variant", "a:", "--variant", "b: dqn.double=false", "--steps", "400",
+          "--workers", "2", "--config", str(config), "--store", db, cwd=tmp_path)  # fmt: skip
+    navrl("runs", "delete", "redo-a-s1", "--yes", "--store", db, cwd=tmp_path)
+    with Store.open(db) as store:
+        assert [t.run is None for t in store.get_sweep("redo").trials] == [True, False]
+    shown = json.loads(navrl("sweep", "show", "redo", "--store", db, "--json", cwd=tmp_path).stdout)
+    assert [t["status"] for t in shown["trials"]] == [None, "finished"]
+    navrl("sweep", "redo", "--store", db, cwd=tmp_path)
+    with Store.open(db) as store:
+        trials = store.get_sweep("redo").trials
+        assert [t.run.name for t in trials] == ["redo-a-s1", "redo-b-s1"]
+        assert [t.run.status for t in trials] == ["finished", "finished"]
+        assert [t.attempts for t in trials] == [2, 1]  # the trial row kept its count
+        assert trials[1].run.config["dqn"]["double"] is False
