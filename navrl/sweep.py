@@ -3,10 +3,11 @@
 A sweep is stored (:class:`SweepSpec`, its space; one trial per point of the space and seed,
 each a run tagged with the sweep's name), then its unfinished trials are handed to Ray:
 
-- :func:`plan_sweep` turns ``--set key=v1,v2`` axes, labelled ``--variant`` points, ``--seeds``
+- :func:`build_spec` turns ``--set key=v1,v2`` axes, labelled ``--variant`` points, ``--seeds``
   and the search (``grid``, ``random`` samples, or ``optuna``'s sampler asked point by point)
-  into a spec, checks every trial's config exactly as ``navrl train`` would, and stores the
-  sweep with the runs of its trials in one transaction — a refused sweep leaves nothing;
+  into a spec; :func:`create_sweep` checks every trial's config exactly as ``navrl train``
+  would and stores the sweep with the runs of its trials in one transaction — a refused sweep
+  leaves nothing;
 - :func:`run_sweep` starts a local Ray (or joins a cluster by address) and runs up to
   ``workers`` trials at once, each a Ray task that trains (or resumes) its run in the worker
   process, pinned to its share of the cores on a local Ray. Ray retries a task whose worker
@@ -34,7 +35,7 @@ from contextlib import suppress
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from navrl.errors import NavrlError
+from navrl.errors import NavrlError, first_line
 from navrl.store import Run, Store, Sweep, SweepTrial
 
 SEARCHES = ("grid", "random", "optuna")
@@ -71,11 +72,6 @@ class Axis:
     @property
     def is_range(self) -> bool:
         return self.low is not None
-
-    def describe(self) -> str:
-        if self.is_range:
-            return f"{self.key}={'log:' if self.log else ''}{self.low:g}..{self.high:g}"
-        return f"{self.key}={','.join(_show(v) for v in self.values)}"
 
 
 @dataclass(frozen=True)
@@ -296,12 +292,12 @@ def build_spec(
     fixed: list[str] = []
     axes: list[Axis] = []
     options: dict[str, Any] = {}
-    items = [*(f"algo={algo}" for _ in [algo] if algo), *(f"sim.world={world}" for _ in [world] if world)]
-    for item in [*items, *sets]:
+    named = [f"{key}={value}" for key, value in (("algo", algo), ("sim.world", world)) if value]
+    for item in [*named, *sets]:
         parsed = parse_set(item)
         if isinstance(parsed, Axis):
             axes.append(parsed)
-        elif item.startswith(("algo=", "sim.world=")) and item in items:
+        elif item in named:  # a named option with one value applies to every trial, as in navrl train
             options[parsed[0]] = parsed[1]
         else:
             fixed.append(f"{parsed[0]}={parsed[1]}")
@@ -310,7 +306,7 @@ def build_spec(
     if cpus_per_trial > 1 and not any(f.startswith("train.torch_threads=") for f in fixed):
         options["train.torch_threads"] = cpus_per_trial
     variant_list = tuple(parse_variant(v) for v in variants)
-    _check_keys_once(fixed, axes, variant_list, options)
+    _check_keys_once(fixed, axes, variant_list)
     search = search or ("grid" if samples is None else "random")
     if search not in SEARCHES:
         raise NavrlError(f"--search must be one of {', '.join(SEARCHES)}, got {search!r}")
@@ -350,9 +346,7 @@ def build_spec(
     return spec
 
 
-def _check_keys_once(
-    fixed: Sequence[str], axes: Sequence[Axis], variants: Sequence[Variant], options
-) -> None:
+def _check_keys_once(fixed: Sequence[str], axes: Sequence[Axis], variants: Sequence[Variant]) -> None:
     seen: dict[str, str] = {}
     for where, keys in (
         ("a fixed --set", [f.partition("=")[0] for f in fixed]),
@@ -515,14 +509,12 @@ def summarize(
             if trial.run is None or (finished_only and trial.run.status != "finished"):
                 continue
             key = (trial.run.id, trial.run.finished_at)
-            if cache is None or key not in cache:
+            found = None if cache is None else cache.get(key)
+            if found is None:
                 found = trial_scores(store, trial.run, spec.metric)
-                if cache is None:
-                    score, test = found
-                else:
-                    score, test = cache.setdefault(key, found)
-            else:
-                score, test = cache[key]
+                if cache is not None:
+                    cache[key] = found
+            score, test = found
             if score is not None:
                 scores.append(score)
             if test is not None:
@@ -563,7 +555,7 @@ def run_trial(
             if not _train_trial(store, run_id, test_episodes, SweepStop(store, sweep)):
                 return {"ok": False, "error": "interrupted", "interrupted": True}
         except NavrlError as exc:
-            message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            message = first_line(exc) or type(exc).__name__
             with suppress(StoreError):  # the store is what failed; the driver reports the error
                 store.record_trial_attempt(sweep, point, seed, error=message)
             return {"ok": False, "error": message}
@@ -678,7 +670,7 @@ def start_ray(address: str | None, workers: int, cpus_per_trial: int) -> None:
             else:
                 ray.init(address=address, **common)
     except Exception as exc:  # ConnectionError, a timeout, a version mismatch: Ray's own types vary
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        first = first_line(exc) or type(exc).__name__
         where = (
             "cannot start a local Ray"
             if address is None
@@ -687,13 +679,16 @@ def start_ray(address: str | None, workers: int, cpus_per_trial: int) -> None:
         raise NavrlError(f"{where} ({first})") from None
 
 
+def local_cores() -> list[int]:
+    """The cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return sorted(os.sched_getaffinity(0))
+    return list(range(os.cpu_count() or 1))
+
+
 def local_slots(workers: int, cpus_per_trial: int) -> list[tuple[int, ...]]:
     """The cores of each of ``workers`` slots on this machine (a trial runs pinned to its slot's)."""
-    cores = (
-        sorted(os.sched_getaffinity(0))
-        if hasattr(os, "sched_getaffinity")
-        else list(range(os.cpu_count() or 1))
-    )
+    cores = local_cores()
     return [
         tuple(cores[(k * cpus_per_trial + j) % len(cores)] for j in range(cpus_per_trial))
         for k in range(workers)
@@ -791,7 +786,7 @@ def _outcome(ray, ref) -> dict[str, Any]:
     try:
         return ray.get(ref)
     except ray.exceptions.RayError as exc:  # its worker died WORKER_RETRIES + 1 times, or the task raised
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        first = first_line(exc) or type(exc).__name__
         return {"ok": False, "error": f"the trial's worker failed: {first}", "crashed": True}
 
 
@@ -882,7 +877,7 @@ class _Searcher:
                 if summary.score is not None
                 else optuna.trial.TrialState.FAIL
             )
-            value = summary.score if summary.score is not None else None
+            value = summary.score
             asked = self.open.pop(summary.index, None)
             if asked is not None:  # asked by this process
                 self.study.tell(asked, value, state=state)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import sys
 from contextlib import nullcontext, redirect_stdout
 from typing import Annotated
@@ -124,8 +123,7 @@ def sweep(
         with user_errors(), _open_store(store, create=defining) as st:
             if grid and (search not in (None, "grid") or samples is not None):
                 raise NavrlError("--grid tries every point; leave out --samples and --search")
-            cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-            count = workers or max(1, cores // cpus_per_trial)
+            count = workers or max(1, len(sweeps.local_cores()) // cpus_per_trial)
             existing = {s.name for s in st.list_sweeps()}
             if name in existing:
                 if defining:

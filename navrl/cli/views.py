@@ -522,11 +522,15 @@ def print_training_result(run, result, train_cfg, recent_success: list[float]) -
 SWEEP_STATES = ("running", "pending", "interrupted", "finished", "failed", "missing")
 
 
-def _sweep_points_table(summaries, best, *, title: str) -> Table:
-    table = Table("point", "settings", "seeds", "score (mean)", "test success", title=title)
+def _state_counts(states, sep: str = ", ") -> str:
+    """``2 running, 3 finished``: how many trials are in each state, in SWEEP_STATES order."""
+    return sep.join(f"{states.count(s)} {s}" for s in SWEEP_STATES if s in states)
+
+
+def _sweep_points_table(summaries, best) -> Table:
+    table = Table("point", "settings", "seeds", "score (mean)", "test success")
     for p in summaries:
-        counts = {s: p.states.count(s) for s in SWEEP_STATES if s in p.states}
-        seeds = " ".join(f"{n} {state}" for state, n in counts.items())
+        seeds = _state_counts(p.states, " ")
         score = "" if p.score is None else f"{p.score:.3f} (n={len(p.scores)})"
         test = "" if not p.test else f"{sum(p.test) / len(p.test):.1%} (n={len(p.test)})"
         mark = " ★" if best is not None and p.index == best.index else ""
@@ -535,8 +539,7 @@ def _sweep_points_table(summaries, best, *, title: str) -> Table:
 
 
 def _sweep_counts(summaries) -> str:
-    states = [s for p in summaries for s in p.states]
-    return ", ".join(f"{states.count(s)} {s}" for s in SWEEP_STATES if s in states) or "no trials yet"
+    return _state_counts([s for p in summaries for s in p.states]) or "no trials yet"
 
 
 def sweep_progress(summaries, name: str, workers: int):
@@ -550,7 +553,7 @@ def sweep_progress(summaries, name: str, workers: int):
     line = f"sweep {name}: {_sweep_counts(summaries)}; {workers} at a time"
     if best is not None:
         line += f"; best so far: {best.describe()} ({best.score:.3f})"
-    return RichGroup(Text(line), _sweep_points_table(summaries, best, title=""))
+    return RichGroup(Text(line), _sweep_points_table(summaries, best))
 
 
 def print_sweep(sw, summaries, best) -> None:
@@ -561,7 +564,7 @@ def print_sweep(sw, summaries, best) -> None:
         highlight=False,
         soft_wrap=True,
     )
-    console.print(_sweep_points_table(summaries, best, title=""))
+    console.print(_sweep_points_table(summaries, best))
     if best is not None:
         console.print(f"best settings: {escape(best.describe())} (score {best.score:.3f})", highlight=False)
     console.print(f"compare the trials: navrl compare --where sweep={escape(sw.name)}", highlight=False)
@@ -570,8 +573,11 @@ def print_sweep(sw, summaries, best) -> None:
 def print_sweep_list(rows) -> None:
     table = Table("sweep", "search", "trials", "states", "created")
     for sw, states in rows:
-        counts = ", ".join(f"{states.count(s)} {s}" for s in SWEEP_STATES if s in states)
         table.add_row(
-            escape(sw.name), sw.spec["search"], str(len(states)), counts, f"{sw.created_at:%Y-%m-%d %H:%M}"
+            escape(sw.name),
+            sw.spec["search"],
+            str(len(states)),
+            _state_counts(states),
+            f"{sw.created_at:%Y-%m-%d %H:%M}",
         )
     console.print(table)

@@ -10,8 +10,9 @@ from sqlalchemy import event
 from sqlalchemy.engine import Connection, Engine, make_url
 from sqlalchemy.exc import ArgumentError, DBAPIError, IntegrityError, NoSuchModuleError, SQLAlchemyError
 
+from navrl.errors import first_line
 from navrl.store.errors import StoreBusyError, StoreConflictError, StoreError, StoreOpenError
-from navrl.store.urls import STORE_ENV, display_url, sqlite_path
+from navrl.store.urls import STORE_ENV, display_url, is_sqlite, sqlite_path
 
 #: Connection execution option that marks a write transaction (BEGIN IMMEDIATE on SQLite).
 _WRITE = "navrl_write"
@@ -69,9 +70,7 @@ def _create_engine(url: str, *, busy_timeout_s: float, foreign_keys: bool = True
     try:
         # A server's pooled connections may have been dropped (a restart, an idle timeout): test
         # each before use and replace a dead one, instead of failing the next write with it.
-        engine = (
-            sa.create_engine(url) if url.startswith("sqlite") else sa.create_engine(url, pool_pre_ping=True)
-        )
+        engine = sa.create_engine(url) if is_sqlite(url) else sa.create_engine(url, pool_pre_ping=True)
     except NoSuchModuleError:
         raise StoreOpenError(
             f"cannot open store {where}: unknown database kind '{make_url(url).drivername}'; "
@@ -105,18 +104,11 @@ def _is_transient(exc: DBAPIError) -> bool:
     return state in _TRANSIENT_SQLSTATES or "database is locked" in str(orig)
 
 
-def _first_line(error: BaseException) -> str:
-    """A database error's message without what follows its first line (PostgreSQL adds the
-    statement's text and a caret under the failing position)."""
-    lines = str(error).strip().splitlines()
-    return lines[0].strip() if lines else ""
-
-
 def _translate(exc: SQLAlchemyError, url: str) -> StoreError:
     """A navrl error for a database error, without the SQL statement and its parameters."""
     where = display_url(url)
     if isinstance(exc, DBAPIError):
-        reason = _first_line(exc.orig) or type(exc.orig).__name__
+        reason = first_line(exc.orig) or type(exc.orig).__name__
         if _is_transient(exc):
             return StoreBusyError(f"store {where} is locked by another process ({reason})")
         if isinstance(exc, IntegrityError):
@@ -132,7 +124,7 @@ def _translate(exc: SQLAlchemyError, url: str) -> StoreError:
 
 
 def _open_error(exc: SQLAlchemyError, url: str) -> StoreOpenError:
-    reason = _first_line(exc.orig if isinstance(exc, DBAPIError) else exc)
+    reason = first_line(exc.orig if isinstance(exc, DBAPIError) else exc)
     path = sqlite_path(url)
     if path is None:
         hint = "check the URL, that the database server is up and that you may connect"
