@@ -8,6 +8,7 @@ import pytest
 
 from navrl.store import Run
 from tests.helpers import FAST, TINY, stored_run
+from tests.postgres import BACKENDS, backend_url
 
 
 @pytest.fixture
@@ -32,3 +33,11 @@ def finished_run(request: pytest.FixtureRequest, tmp_path: Path, fast: Path) -> 
     algorithm in turn, stored without training (:func:`tests.helpers.stored_run`)."""
     db = str(tmp_path / "runs.db")
     return db, stored_run(db, algo=request.param, steps=1000, config=fast, name="keep")
+
+
+@pytest.fixture(params=BACKENDS)
+def empty_url(request: pytest.FixtureRequest, tmp_path: Path):
+    """The URL of an empty store on each backend in turn (nothing opened it yet): a SQLite file,
+    a fresh database on the test PostgreSQL server (tests/postgres.py)."""
+    with backend_url(request.param, tmp_path) as url:
+        yield url

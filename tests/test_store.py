@@ -111,13 +111,6 @@ def check_sqlite_file(url: str) -> None:
         assert sql_rows(url, "PRAGMA foreign_key_check") == []
 
 
-@pytest.fixture(params=BACKENDS)
-def empty_url(request: pytest.FixtureRequest, tmp_path: Path):
-    """The URL of an empty store on each backend in turn (nothing opened it yet)."""
-    with backend_url(request.param, tmp_path) as url:
-        yield url
-
-
 def blob(tag: str, size: int) -> bytes:
     """Deterministic bytes of ``size``, different for every tag."""
     seed = hashlib.sha256(tag.encode()).digest()

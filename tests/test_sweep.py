@@ -18,7 +18,6 @@ from navrl.errors import NavrlError
 from navrl.store import Store
 from navrl.sweep import Axis, SweepSpec, build_spec, parse_seeds, parse_set, parse_variant, split_values
 from tests.helpers import TINY, cli
-from tests.postgres import BACKENDS, backend_url
 
 NAVRL = [sys.executable, "-m", "navrl.cli"]
 
@@ -155,22 +154,16 @@ def navrl(*args: str, cwd: Path, check: bool = True) -> subprocess.CompletedProc
     return done
 
 
-@pytest.fixture(params=BACKENDS)
-def store_url(request, tmp_path):
-    with backend_url(request.param, tmp_path) as url:
-        yield url
-
-
-def test_the_acceptance_sweep_finishes_four_tagged_runs_and_compare_prints_them(tmp_path, store_url):
+def test_the_acceptance_sweep_finishes_four_tagged_runs_and_compare_prints_them(tmp_path, empty_url):
     config = tmp_path / "tiny.toml"
     config.write_text(TINY)
     sweep = [
         "sweep", "abl", "--set", "dqn.double=false,true", "--seeds", "1-2", "--steps", "600",
-        "--workers", "2", "--config", str(config), "--test-episodes", "3", "--store", store_url,
+        "--workers", "2", "--config", str(config), "--test-episodes", "3", "--store", empty_url,
     ]  # fmt: skip
     done = navrl(*sweep, cwd=tmp_path)
     assert "best settings: dqn.double=" in done.stdout and "4 finished" in done.stdout
-    with Store.open(store_url) as store:
+    with Store.open(empty_url) as store:
         runs = store.list_runs(tag="abl")
         assert len(runs) == 4 and {r.status for r in runs} == {"finished"}
         assert sorted((r.config["dqn"]["double"], r.seed) for r in runs) == [
@@ -179,14 +172,14 @@ def test_the_acceptance_sweep_finishes_four_tagged_runs_and_compare_prints_them(
         sweep_record = store.get_sweep("abl")
         assert [t.attempts for t in sweep_record.trials] == [1, 1, 1, 1]
         assert all(len(store.list_evaluations(r.id)) > 1 for r in runs)  # periodic + the test episodes
-    compared = navrl("compare", "--where", "sweep=abl", "--store", store_url, "--json", cwd=tmp_path)
+    compared = navrl("compare", "--where", "sweep=abl", "--store", empty_url, "--json", cwd=tmp_path)
     assert sorted(r["name"] for r in json.loads(compared.stdout)["runs"]) == sorted(r.name for r in runs)
-    shown = json.loads(navrl("sweep", "show", "abl", "--store", store_url, "--json", cwd=tmp_path).stdout)
+    shown = json.loads(navrl("sweep", "show", "abl", "--store", empty_url, "--json", cwd=tmp_path).stdout)
     assert [p["states"] for p in shown["points"]] == [["finished", "finished"]] * 2
     assert shown["best"]["score"] == max(p["score"] for p in shown["points"])
-    again = navrl("sweep", "abl", "--store", store_url, cwd=tmp_path)  # nothing left to do
+    again = navrl("sweep", "abl", "--store", empty_url, cwd=tmp_path)  # nothing left to do
     assert "4 finished" in again.stdout
-    with Store.open(store_url) as store:
+    with Store.open(empty_url) as store:
         assert [t.attempts for t in store.get_sweep("abl").trials] == [1, 1, 1, 1]
 
 
@@ -265,15 +258,15 @@ def test_an_interrupted_sweep_continues_where_it_stopped(tmp_path):
         assert len(steps) == len(set(steps)) and steps[-1] == 3000
 
 
-def test_an_optuna_search_asks_points_and_stores_each_as_trials(tmp_path, store_url):
+def test_an_optuna_search_asks_points_and_stores_each_as_trials(tmp_path, empty_url):
     config = tmp_path / "tiny.toml"
     config.write_text(TINY)
     navrl(
         "sweep", "tpe", "--set", "dqn.lr=log:1e-4..1e-2", "--set", "dqn.double=false,true",
         "--search", "optuna", "--samples", "3", "--seeds", "1", "--steps", "400", "--workers", "2",
-        "--config", str(config), "--store", store_url, cwd=tmp_path,
+        "--config", str(config), "--store", empty_url, cwd=tmp_path,
     )  # fmt: skip
-    with Store.open(store_url) as store:
+    with Store.open(empty_url) as store:
         trials = store.get_sweep("tpe").trials
         assert [t.point for t in trials] == [0, 1, 2]
         assert all(1e-4 <= t.settings["dqn.lr"] <= 1e-2 for t in trials)
