@@ -772,12 +772,13 @@ def _stop_trials(ray, store: Store, name: str, running: Mapping[Any, Any]) -> No
     (:class:`SweepStop`), give them up to ``STOP_WAIT_S`` to checkpoint and stop (their runs
     become `interrupted`); then — another Ctrl-C, or the store unreachable — Ray kills what is
     left, whose runs resume from their last checkpoints."""
+    left = list(running)
     try:
         store.request_sweep_stop(name)
-        ray.wait(list(running), num_returns=len(running), timeout=STOP_WAIT_S)
+        _, left = ray.wait(left, num_returns=len(left), timeout=STOP_WAIT_S)
     except BaseException:  # a second Ctrl-C, or the store gone: kill them now
         pass
-    for ref in running:
+    for ref in left:  # only tasks still running: cancelling a finished one trips a check inside Ray
         with suppress(Exception):
             ray.cancel(ref, force=True)
 
