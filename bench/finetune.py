@@ -8,8 +8,8 @@ For each seed S it runs, through the CLI as a user would (defaults everywhere, D
 - ``boxes-S``:   ``navrl train --seed S`` (the default world), the source policy;
 - ``scratch-W-S``: ``navrl train --world W --seed S``, training in W from scratch;
 - ``ft-W-S``:      ``navrl train --world W --seed S --init-from boxes-S`` (its last checkpoint,
-  every network; ``--replay`` adds ``--init-replay``): the same settings, started from the
-  source's weights;
+  every network; ``--replay`` adds ``--init-replay``, ``--set`` its settings, ``--tag`` another
+  name than ``ft``): the same settings, started from the source's weights;
 
 then ``navrl eval RUN --episodes 200`` of both W runs and ``navrl eval boxes-S --world W``
 (what the source does in W untouched). It prints the validation success (the periodic
@@ -60,6 +60,9 @@ def main() -> None:
     parser.add_argument("--replay", action="store_true", help="fine-tune with the source's replay too")
     parser.add_argument("--target", type=float, default=None, help="validation success to reach")
     parser.add_argument("--set", action="append", default=[], help="a setting of the fine-tuned runs")
+    parser.add_argument(
+        "--tag", default="ft", help="the fine-tuned runs' name prefix (variants side by side in one store)"
+    )
     args = parser.parse_args()
     algo = ["--algo", args.algo]
     tune = [arg for item in args.set for arg in ("--set", item)] + (["--init-replay"] if args.replay else [])
@@ -71,7 +74,7 @@ def main() -> None:
         ],
         [
             (
-                f"ft-{args.world}-{s}",
+                f"{args.tag}-{args.world}-{s}",
                 [*algo, "--world", args.world, "--seed", str(s), "--init-from", f"boxes-{s}", *tune],
             )
             for s in args.seeds
@@ -80,7 +83,8 @@ def main() -> None:
     for jobs in phases:  # the fine-tuned runs start from the first phase's
         train_all(args.store, jobs, episodes=200, workers=args.workers)
 
-    run = {(name, s): f"{name}-{args.world}-{s}" for name in ("scratch", "ft") for s in args.seeds}
+    prefix = {"scratch": "scratch", "ft": args.tag}
+    run = {(name, s): f"{prefix[name]}-{args.world}-{s}" for name in prefix for s in args.seeds}
     curves = {key: curve(args.store, name) for key, name in run.items()}
     target = args.target
     if target is None:

@@ -1296,6 +1296,10 @@ class InitConfig:
     replay: bool = False
     """Also start with the source's replay transitions (needs a checkpoint with a training state,
     and the same reward, discount and n-step settings, which made them)."""
+    exploration: str = "restart"
+    """How the fine-tuned run explores: 'restart' (its ε or noise schedule from the start, and
+    TD3's random warm-up, as a fresh run) or 'continue' (the schedule where the source's stood
+    at the checkpoint's step, so a trained policy is not buried under random actions)."""
     checkpoint_id: int | None = None
     """Set by navrl when the run is created: the id of the checkpoint it starts from."""
     sha256: str | None = None
@@ -1311,6 +1315,11 @@ class InitConfig:
         )
         require(
             self.run is None or self.run.strip() != "", "run", "must name a run (its id or name), or be none"
+        )
+        require(
+            self.exploration in ("restart", "continue"),
+            "exploration",
+            f"must be 'restart' or 'continue', got {self.exploration!r}",
         )
 
 

@@ -8,7 +8,8 @@ by the same reward, discount and n-step — and pins it: ``init.run`` becomes th
 ``init.checkpoint_id`` and ``init.sha256`` name the exact bytes. Anything wrong is one
 NavrlError and nothing is stored. When the run starts training, :func:`start_from_source`
 puts those bytes (checked again) into the fresh learner. What the new run keeps its own:
-optimizers, schedules (ε or noise start over), counters and generators.
+optimizers, counters and generators; its exploration schedule (ε or noise) starts over, or with
+``init.exploration = "continue"`` where the source's stood at the checkpoint's step.
 """
 
 from __future__ import annotations
@@ -97,6 +98,7 @@ def start_from_source(store: Any, cfg: RunConfig, learner: Any) -> None:
         _source_networks(store.load_checkpoint(checkpoint, part), part),
         replay=init.replay,
         label=label,
+        schedule_step=checkpoint.step if init.exploration == "continue" else 0,
     )
 
 
@@ -184,9 +186,11 @@ def _mismatch(exc: Exception) -> str:
     return lines[-1] if lines else type(exc).__name__
 
 
-def _start(learner: Any, networks: dict[str, Any], *, replay: bool, label: str) -> None:
+def _start(
+    learner: Any, networks: dict[str, Any], *, replay: bool, label: str, schedule_step: int = 0
+) -> None:
     try:
-        learner.start_from(networks, replay=replay)
+        learner.start_from(networks, replay=replay, schedule_step=schedule_step)
     except (RuntimeError, KeyError) as exc:  # load_state_dict: another architecture
         detail = _mismatch(exc)
         raise NavrlError(

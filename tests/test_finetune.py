@@ -86,6 +86,43 @@ def test_from_a_best_checkpoint_td3_takes_the_actor_and_keeps_fresh_critics(tmp_
     assert not _same(theirs["critics"], ours["critics"])
 
 
+@pytest.mark.parametrize("algo", ["dqn", "td3"])
+def test_exploration_restarts_or_continues_where_the_source_stood(tmp_path: Path, fast: Path, algo: str):
+    db = str(tmp_path / "runs.db")
+    stored_run(db, algo=algo, steps=1000, config=fast, name="src")
+    common = ("--algo", algo, "--config", str(fast), "--seed", "7", "--init-from", "src")
+    _created(db, *common, "--name", "again")
+    _created(db, *common, "--name", "on", "--set", "init.exploration=continue")
+    with open_store(db) as store:
+        learners = {}
+        for ref in ("again", "on"):
+            trainer = start_training(store, store.get_run(ref), resume=False)
+            learners[ref] = trainer.learner
+            trainer.close()
+    obs = np.zeros((3, learners["on"].obs_size), np.float32)
+    if algo == "dqn":
+        schedule = learners["on"].config.epsilon
+        assert learners["again"].epsilon == schedule.start
+        assert learners["on"].epsilon == schedule.value(1000) != schedule.start
+    else:
+        schedule = learners["on"].config.exploration_noise
+        assert learners["again"].noise_std == schedule.start
+        assert learners["on"].noise_std == schedule.value(1000) != schedule.start
+        # no random warm-up: the source's actor acts, with noise around its action
+        greedy = learners["on"].act(obs, explore=False)
+        explored = learners["on"].act(obs, explore=True)
+        spread = np.abs(explored - greedy).max()
+        assert 0 < spread < 1.0
+    assert learners["on"].state()["counters"]["schedule_offset"] == 1000
+
+
+def test_exploration_must_be_restart_or_continue(tmp_path: Path, fast: Path):
+    db = str(tmp_path / "runs.db")
+    code, out = cli("create", "--config", str(fast), "--set", "init.exploration=warm", "--store", db)
+    assert code == 1 and len(out.strip().splitlines()) == 1
+    assert "init.exploration" in out and "'restart' or 'continue'" in out
+
+
 def test_the_replay_comes_along_oldest_first(tmp_path: Path, tiny: Path):
     db = str(tmp_path / "runs.db")
     code, out = cli(
@@ -121,10 +158,12 @@ def test_add_saved_keeps_the_newest_transitions_in_order():
     assert roomy.action[:5].tolist() == [2, 3, 4, 5, 6]
 
 
-def test_a_fine_tuned_run_resumes_exactly(tmp_path: Path, tiny: Path):
+@pytest.mark.parametrize("exploration", ["restart", "continue"])
+def test_a_fine_tuned_run_resumes_exactly(tmp_path: Path, tiny: Path, exploration: str):
     db = str(tmp_path / "runs.db")
     cli("train", "--config", str(tiny), "--steps", "400", "--name", "src", "--store", db)
     args = ("--config", str(tiny), "--seed", "4", "--world", "pillars", "--init-from", "src", "--store", db)
+    args += ("--set", f"init.exploration={exploration}")
     assert cli("train", *args, "--steps", "800", "--name", "whole")[0] == 0
     assert cli("train", *args, "--steps", "400", "--name", "split")[0] == 0
     assert cli("resume", "split", "--steps", "800", "--store", db)[0] == 0

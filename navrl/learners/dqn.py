@@ -137,6 +137,8 @@ class DQN:
 
         self.step = 0
         """Env transitions observed (all envs together)."""
+        self.schedule_offset = 0
+        """Env steps the ε schedule starts in (fine-tuning with init.exploration='continue')."""
         self.updates = 0
         """Gradient steps taken."""
         self.rounds = 0
@@ -173,7 +175,7 @@ class DQN:
 
     @property
     def epsilon(self) -> float:
-        return self.config.epsilon.value(self.step)
+        return self.config.epsilon.value(self.step + self.schedule_offset)
 
     @flush_denormal()
     def act(self, obs_BO: np.ndarray, explore: bool = True) -> np.ndarray:
@@ -291,14 +293,21 @@ class DQN:
             "replay": self.buffer.state(),
             "n_step": self.adder.state(),
             "rng": {"numpy": numpy_generator_state(self.rng)},
-            "counters": {"step": self.step, "updates": self.updates, "rounds": self.rounds},
+            "counters": {
+                "step": self.step,
+                "updates": self.updates,
+                "rounds": self.rounds,
+                "schedule_offset": self.schedule_offset,
+            },
         }
 
-    def start_from(self, source: dict[str, Any], *, replay: bool = False) -> None:
+    def start_from(self, source: dict[str, Any], *, replay: bool = False, schedule_step: int = 0) -> None:
         """Fine-tuning: take the networks of ``source`` — another DQN's :meth:`state`, or
         ``{"policy": state dict}`` of its greedy policy alone (a best checkpoint; the target
-        then starts as a copy) — and with ``replay`` its replay transitions. The optimizer,
-        schedules, counters and generators stay this learner's own, as if fresh."""
+        then starts as a copy) — and with ``replay`` its replay transitions. The ε schedule
+        starts ``schedule_step`` env steps in (0: at its start). The optimizer, counters and
+        generators stay this learner's own, as if fresh."""
+        self.schedule_offset = schedule_step
         q = source.get("q_net") or source["policy"]
         self.q_net.load_state_dict(q)
         if self.target_net is not self.q_net:
@@ -321,6 +330,7 @@ class DQN:
         self.adder.load_state(state["n_step"])
         set_numpy_generator_state(self.rng, state["rng"]["numpy"])
         counters = state["counters"]
+        self.schedule_offset = int(counters.get("schedule_offset", 0))  # absent before fine-tuning had it
         self.step, self.updates, self.rounds = (
             int(counters["step"]),
             int(counters["updates"]),

@@ -141,6 +141,9 @@ class TD3:
 
         self.step = 0
         """Env transitions observed (all envs together)."""
+        self.schedule_offset = 0
+        """Env steps the noise schedule starts in (fine-tuning with init.exploration='continue';
+        then no random warm-up either)."""
         self.updates = 0
         """Critic gradient steps taken."""
         self.actor_updates = 0
@@ -184,7 +187,7 @@ class TD3:
     @property
     def noise_std(self) -> float:
         """σ of the exploration noise now, in units of the [-1, 1] action."""
-        return self.config.exploration_noise.value(self.step)
+        return self.config.exploration_noise.value(self.step + self.schedule_offset)
 
     @flush_denormal()
     def act(self, obs_BO: np.ndarray, explore: bool = True) -> np.ndarray:
@@ -193,7 +196,7 @@ class TD3:
         if not explore:
             with torch.inference_mode():
                 action_BA = self.actor_average(obs).cpu().numpy()
-        elif self.step < self.config.learning_starts:
+        elif self.step < self.config.learning_starts and not self.schedule_offset:
             action_BA = self.rng.uniform(-1.0, 1.0, (obs.shape[0], self.action_size)).astype(np.float32)
         else:
             action_BA = gaussian_exploration(self.actor, obs, noise_std=self.noise_std, rng=self.rng)
@@ -343,14 +346,18 @@ class TD3:
                 "updates": self.updates,
                 "actor_updates": self.actor_updates,
                 "rounds": self.rounds,
+                "schedule_offset": self.schedule_offset,
             },
         }
 
-    def start_from(self, source: dict[str, Any], *, replay: bool = False) -> None:
+    def start_from(self, source: dict[str, Any], *, replay: bool = False, schedule_step: int = 0) -> None:
         """Fine-tuning: take the networks of ``source`` — another TD3's :meth:`state`, or
         ``{"policy": state dict}`` of its actor alone (a best checkpoint; the actor's target
         then starts as a copy and the critics stay fresh) — and with ``replay`` its replay
-        transitions. Optimizers, schedules, counters and generators stay this learner's own."""
+        transitions. The noise schedule starts ``schedule_step`` env steps in (0: at its start,
+        after the random warm-up; otherwise the policy acts from the first step). Optimizers,
+        counters and generators stay this learner's own."""
+        self.schedule_offset = schedule_step
         actor = source.get("actor") or source["policy"]
         self.actor.load_state_dict(actor)
         self.actor_target.load_state_dict(source.get("actor_target") or actor)
@@ -379,4 +386,5 @@ class TD3:
         self.torch_rng.set_state(state["rng"]["torch"])
         c = state["counters"]
         self.step, self.updates = int(c["step"]), int(c["updates"])
+        self.schedule_offset = int(c.get("schedule_offset", 0))  # absent before fine-tuning had it
         self.actor_updates, self.rounds = int(c["actor_updates"]), int(c["rounds"])
