@@ -113,9 +113,10 @@ def main() -> None:
         zero = test_success(args.store, f"boxes-{s}", args.world)
         print(f"| {s} | {zero:.1%} | {cells[0]} | {cells[1]} | {tests[0]:.1%} | {tests[1]:.1%} |")
     scratch, tuned = (statistics.median(reached[n]) for n in ("scratch", "ft"))
+    ratio = f"{tuned / scratch:.2f}" if math.isfinite(scratch) and math.isfinite(tuned) else "n/a"
     print(
         f"\nmedian steps to {target:.0%}: from scratch {scratch:,.0f}, fine-tuned {tuned:,.0f} "
-        f"(ratio {tuned / scratch:.2f})"
+        f"(ratio {ratio})"
     )
 
 

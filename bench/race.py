@@ -5,12 +5,13 @@
     .venv/bin/python bench/race.py --algo td3 --seeds 1 2 3 --json /tmp/race-td3.json
 
 For each seed, two trainings run side by side, each process pinned to one core of its own:
-`navrl train --algo ALGO --seed S` with navrl's defaults and nothing else, and SB3's DQN or
-TD3 on navrl's own gymnasium env with the closest settings SB3 offers, read off navrl's
-default config (network, learning rate, batch, replay size, learning_starts, train_freq and
-gradient steps per env step, n-step returns, τ, γ, gradient clipping, the exploration
-schedule, the number of robots). SB3 has no double DQN and no dueling head (navrl's DQN
-uses both) and no learning-rate schedules by env step; everything else matches.
+`navrl train --algo ALGO --seed S` with navrl's defaults and nothing else (or the ``--set``
+items given, for a variant), and SB3's DQN or TD3 on navrl's own gymnasium env with the
+closest settings SB3 offers, read off the same navrl config (network, learning rate, batch,
+replay size, learning_starts, train_freq and gradient steps per env step, n-step returns, τ,
+γ, gradient clipping, the exploration schedule, the number of robots). SB3 has no double DQN
+and no dueling head (navrl's DQN uses both) and no learning-rate schedules by env step;
+everything else matches.
 
 Both save their policy every ``--every`` env steps with the wall time since the two
 processes were started (imports included). Afterwards every saved policy of both is scored
@@ -47,11 +48,12 @@ THRESHOLDS = (0.80, 0.90, 0.95)
 # -- the SB3 side ------------------------------------------------------------------------------
 
 
-def sb3_settings(algo: str) -> dict:
-    """SB3 keyword arguments mirroring navrl's defaults for ``algo`` (and what could not be)."""
+def sb3_settings(algo: str, overrides: list[str] | None = None) -> dict:
+    """SB3 keyword arguments mirroring navrl's config for ``algo`` — its defaults, or with the
+    ``--set`` items ``overrides`` — (and what could not be mirrored)."""
     from navrl.config import RunConfig, build_run_config
 
-    cfg: RunConfig = build_run_config(options={"algo": algo})
+    cfg: RunConfig = build_run_config(options={"algo": algo}, overrides=overrides or [])
     envs = cfg.train.envs
     learner = cfg.dqn if algo == "dqn" else cfg.td3
     if learner.train_freq % envs and envs % learner.train_freq:
@@ -114,7 +116,7 @@ def sb3_worker(args: argparse.Namespace) -> None:
     from navrl.sim.env import NavEnv
 
     torch.set_num_threads(1)
-    settings = sb3_settings(args.algo)
+    settings = sb3_settings(args.algo, args.set)
     cfg, envs, steps = settings["config"], settings["envs"], args.steps or settings["steps"]
     out = Path(args.out)
     venv = DummyVecEnv([lambda: NavEnv(cfg.sim) for _ in range(envs)])
@@ -225,8 +227,10 @@ def race_seed(args: argparse.Namespace, seed: int, workdir: Path) -> tuple[Side,
     if args.steps:
         navrl_cmd += ["--steps", str(args.steps)]
     navrl_cmd += ["--set", f"train.checkpoint_every={args.every}"]
+    navrl_cmd += [arg for item in args.set for arg in ("--set", item)]
     sb3_cmd = [sys.executable, __file__, "--worker", "--algo", args.algo, "--seed", str(seed)]
     sb3_cmd += ["--every", str(args.every), "--out", str(sb3_dir), "--t0", repr(t0)]
+    sb3_cmd += [arg for item in args.set for arg in ("--set", item)]
     if args.steps:
         sb3_cmd += ["--steps", str(args.steps)]
     print(f"seed {seed}: $ {' '.join(navrl_cmd[2:])}   |   SB3 {args.algo} (worker)", flush=True)
@@ -353,6 +357,13 @@ def main() -> None:
     parser.add_argument("--algo", choices=("dqn", "td3"), required=True)
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     parser.add_argument("--steps", type=int, default=None, help="env steps (default: navrl's train.steps)")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a navrl setting for both sides (navrl's run, SB3's mirrored settings); default: the defaults",
+    )
     parser.add_argument("--every", type=int, default=10_000, help="env steps between saved policies")
     parser.add_argument("--episodes", type=int, default=100, help="test episodes per saved policy")
     parser.add_argument(

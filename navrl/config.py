@@ -1296,10 +1296,10 @@ class InitConfig:
     replay: bool = False
     """Also start with the source's replay transitions (needs a checkpoint with a training state,
     and the same reward, discount and n-step settings, which made them)."""
-    exploration: str = "restart"
-    """How the fine-tuned run explores: 'restart' (its ε or noise schedule from the start, and
-    TD3's random warm-up, as a fresh run) or 'continue' (the schedule where the source's stood
-    at the checkpoint's step, so a trained policy is not buried under random actions)."""
+    exploration: str = "continue"
+    """How the fine-tuned run explores: 'continue' (its ε or noise schedule where the source's
+    stood at the checkpoint's step, no TD3 random warm-up: the trained policy acts from the
+    first step) or 'restart' (the schedule from its start, as a fresh run)."""
     checkpoint_id: int | None = None
     """Set by navrl when the run is created: the id of the checkpoint it starts from."""
     sha256: str | None = None

@@ -91,8 +91,8 @@ def test_exploration_restarts_or_continues_where_the_source_stood(tmp_path: Path
     db = str(tmp_path / "runs.db")
     stored_run(db, algo=algo, steps=1000, config=fast, name="src")
     common = ("--algo", algo, "--config", str(fast), "--seed", "7", "--init-from", "src")
-    _created(db, *common, "--name", "again")
-    _created(db, *common, "--name", "on", "--set", "init.exploration=continue")
+    _created(db, *common, "--name", "again", "--set", "init.exploration=restart")
+    _created(db, *common, "--name", "on")  # continue: the default
     with open_store(db) as store:
         learners = {}
         for ref in ("again", "on"):
