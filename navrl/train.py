@@ -350,8 +350,8 @@ class Trainer:
         loop.step += len(reward)
         loop.episode_return_N += reward
         loop.episode_length_N += 1
-        # On the stage's last step no episode is counted: the stage cuts them.
-        for i in () if cut else np.flatnonzero(done):
+        # Episodes that ended are counted, on the stage's last step too; the ones the stage cuts are not.
+        for i in np.flatnonzero(done):
             w = loop.window
             w.episodes += 1
             w.returns += float(loop.episode_return_N[i])

@@ -163,3 +163,42 @@ def test_a_stage_that_cannot_be_trained_is_one_line_and_nothing_is_stored(tmp_pa
     assert code == 1 and needle in out and len(out.strip().splitlines()) == 1, out
     with open_store(db) as store:
         assert store.list_runs() == []
+
+
+def test_episodes_that_end_on_the_promotion_step_are_counted(tmp_path: Path, monkeypatch):
+    # Seven-step episodes in an empty arena all time out together; the budget (80 steps: 20
+    # of the 4 robots) is spent after step 20, so step 21 is the stage's last, and the last
+    # of four episodes: they ended, and count.
+    from navrl.runs import create_run, start_training
+    from navrl.sim.env import VecNavEnv
+
+    ended = []
+    step = VecNavEnv.step
+
+    def counting(self, action):
+        out = step(self, action)
+        ended.append(int((out[2] | out[3]).sum()))
+        return out
+
+    monkeypatch.setattr(VecNavEnv, "step", counting)
+    cfg = _config(
+        tmp_path,
+        """
+[[train.curriculum]]
+settings = ["sim.world=empty", "sim.task.max_steps=7"]
+max_steps = 80
+
+[[train.curriculum]]
+settings = ["sim.world=empty"]
+""",
+    )
+    with open_store(str(tmp_path / "runs.db"), create=True) as store:
+        run = create_run(store, config_file=cfg, steps=200)
+        trainer = start_training(store, run, resume=False)
+        try:
+            trainer.train()
+            assert trainer.loop.stage == 1
+            assert ended[20] == 4  # the promotion step ended four episodes
+            assert trainer.loop.episodes == sum(ended)
+        finally:
+            trainer.close()
