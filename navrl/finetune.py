@@ -93,13 +93,9 @@ def start_from_source(store: Any, cfg: RunConfig, learner: Any) -> None:
             f"checkpoint {checkpoint.id} of {label}, which this run starts from, no longer holds the "
             "weights it was created with (pruned or replaced)"
         )
-    _start(
-        learner,
-        _source_networks(store.load_checkpoint(checkpoint, part), part),
-        replay=init.replay,
-        label=label,
-        schedule_step=checkpoint.step if init.exploration == "continue" else 0,
-    )
+    networks = _source_networks(store.load_checkpoint(checkpoint, part), part)
+    schedule_step = _schedule_step(networks, checkpoint.step) if init.exploration == "continue" else 0
+    _start(learner, networks, replay=init.replay, label=label, schedule_step=schedule_step)
 
 
 # -- the pieces ---------------------------------------------------------------------------------
@@ -168,6 +164,15 @@ def _source_networks(blob: bytes, part: str) -> dict[str, Any]:
     if part == "state":
         return data["learner"]
     return {"policy": data["policy"]}
+
+
+def _schedule_step(networks: dict[str, Any], step: int) -> int:
+    """Where the source's exploration schedule stood: its learner's step (plus the offset it
+    was itself fine-tuned with), or for weights alone the checkpoint's ``step``."""
+    counters = networks.get("counters")
+    if counters is None:
+        return step
+    return int(counters["step"]) + int(counters.get("schedule_offset", 0))
 
 
 _SIZE_MISMATCH = re.compile(

@@ -89,7 +89,10 @@ def test_from_a_best_checkpoint_td3_takes_the_actor_and_keeps_fresh_critics(tmp_
 @pytest.mark.parametrize("algo", ["dqn", "td3"])
 def test_exploration_restarts_or_continues_where_the_source_stood(tmp_path: Path, fast: Path, algo: str):
     db = str(tmp_path / "runs.db")
-    stored_run(db, algo=algo, steps=1000, config=fast, name="src")
+    code, out = cli(
+        "train", "--algo", algo, "--config", str(fast), "--steps", "1000", "--name", "src", "--store", db
+    )
+    assert code == 0, out
     common = ("--algo", algo, "--config", str(fast), "--seed", "7", "--init-from", "src")
     _created(db, *common, "--name", "again", "--set", "init.exploration=restart")
     _created(db, *common, "--name", "on")  # continue: the default
@@ -114,6 +117,17 @@ def test_exploration_restarts_or_continues_where_the_source_stood(tmp_path: Path
         spread = np.abs(explored - greedy).max()
         assert 0 < spread < 1.0
     assert learners["on"].state()["counters"]["schedule_offset"] == 1000
+
+
+def test_a_fine_tuned_source_passes_on_where_its_schedule_stood(tmp_path: Path, fast: Path):
+    db = str(tmp_path / "runs.db")
+    for name, source in (("src", ()), ("mid", ("--init-from", "src"))):
+        args = ("--config", str(fast), "--steps", "1000", "--name", name, *source, "--store", db)
+        code, out = cli("train", *args)
+        assert code == 0, out
+    _created(db, "--config", str(fast), "--name", "last", "--init-from", "mid")
+    ours, _ = _started(db, "last")
+    assert ours["counters"]["schedule_offset"] == 2000  # 1000 steps of src, then 1000 of mid
 
 
 def test_exploration_must_be_restart_or_continue(tmp_path: Path, fast: Path):
