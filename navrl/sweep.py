@@ -29,13 +29,15 @@ import math
 import os
 import signal
 import socket
+import threading
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from contextlib import suppress
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager, suppress
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from navrl.errors import NavrlError, first_line
+from navrl.stopping import StopFlag, stop_on_signals
 from navrl.store import Run, Store, Sweep, SweepTrial
 
 SEARCHES = ("grid", "random", "optuna")
@@ -737,34 +739,48 @@ def run_sweep(
     running: dict[Any, tuple[SweepTrial, tuple[int, ...]]] = {}
     failed: list[tuple[str, str]] = []
     try:
-        while True:
-            if searcher is not None and not queue and len(running) < workers:
-                queue = searcher.next_trials(store.get_sweep(name))
-            while queue and free:
-                trial = queue.pop(0)
-                cores = free.pop(0)
-                ref = task.remote(
-                    store.url, name, trial.point, trial.seed, trial.run.id, cores, spec.test_episodes
-                )
-                running[ref] = (trial, cores)
-            if not running:
-                break
-            done, _ = ray.wait(list(running), num_returns=1, timeout=poll_s)
-            for ref in done:
-                trial, cores = running.pop(ref)
-                free.append(cores)
-                outcome = _outcome(ray, ref)
-                if not outcome["ok"] and not outcome.get("interrupted"):
-                    failed.append((trial.run.name, outcome["error"]))
-                    if outcome.get("crashed"):  # the task could not say so itself
-                        store.record_trial_attempt(name, trial.point, trial.seed, error=outcome["error"])
-            if on_progress is not None:
-                on_progress(store.get_sweep(name))
-    except BaseException:
+        with _signals_as_flag() as stop:
+            while True:
+                if stop:  # Ctrl-C or SIGTERM, seen between Ray calls: Ray's own waits may swallow it
+                    raise KeyboardInterrupt
+                if searcher is not None and not queue and len(running) < workers:
+                    queue = searcher.next_trials(store.get_sweep(name))
+                while queue and free:
+                    trial = queue.pop(0)
+                    cores = free.pop(0)
+                    ref = task.remote(
+                        store.url, name, trial.point, trial.seed, trial.run.id, cores, spec.test_episodes
+                    )
+                    running[ref] = (trial, cores)
+                if not running:
+                    break
+                done, _ = ray.wait(list(running), num_returns=1, timeout=poll_s)
+                for ref in done:
+                    trial, cores = running.pop(ref)
+                    free.append(cores)
+                    outcome = _outcome(ray, ref)
+                    if not outcome["ok"] and not outcome.get("interrupted"):
+                        failed.append((trial.run.name, outcome["error"]))
+                        if outcome.get("crashed"):  # the task could not say so itself
+                            store.record_trial_attempt(name, trial.point, trial.seed, error=outcome["error"])
+                if on_progress is not None:
+                    on_progress(store.get_sweep(name))
+    except BaseException:  # the signals' handlers are back: a second Ctrl-C kills the trials at once
         if running:
             _stop_trials(ray, store, name, running)
         raise
     return SweepRun(store.get_sweep(name), failed, time.perf_counter() - start)
+
+
+@contextmanager
+def _signals_as_flag() -> Iterator[StopFlag]:
+    """Inside, Ctrl-C and SIGTERM set the flag instead of interrupting whatever runs (in the
+    main thread; elsewhere signals are not ours and the flag stays down)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield StopFlag()
+        return
+    with stop_on_signals() as flag:
+        yield flag
 
 
 def _stop_trials(ray, store: Store, name: str, running: Mapping[Any, Any]) -> None:
