@@ -226,11 +226,11 @@ def race_seed(args: argparse.Namespace, seed: int, workdir: Path) -> tuple[Side,
     navrl_cmd += ["--name", name, "--store", args.store, "--json"]
     if args.steps:
         navrl_cmd += ["--steps", str(args.steps)]
-    navrl_cmd += ["--set", f"train.checkpoint_every={args.every}"]
-    navrl_cmd += [arg for item in args.set for arg in ("--set", item)]
+    variant = [arg for item in args.set for arg in ("--set", item)]  # the same settings on both sides
+    navrl_cmd += ["--set", f"train.checkpoint_every={args.every}", *variant]
     sb3_cmd = [sys.executable, __file__, "--worker", "--algo", args.algo, "--seed", str(seed)]
     sb3_cmd += ["--every", str(args.every), "--out", str(sb3_dir), "--t0", repr(t0)]
-    sb3_cmd += [arg for item in args.set for arg in ("--set", item)]
+    sb3_cmd += variant
     if args.steps:
         sb3_cmd += ["--steps", str(args.steps)]
     print(f"seed {seed}: $ {' '.join(navrl_cmd[2:])}   |   SB3 {args.algo} (worker)", flush=True)

@@ -741,7 +741,7 @@ def run_sweep(
     try:
         with _signals_as_flag() as stop:
             while True:
-                if stop:  # Ctrl-C or SIGTERM, seen between Ray calls: Ray's own waits may swallow it
+                if stop:  # Ctrl-C, SIGTERM or SIGHUP, seen between Ray calls: Ray's waits may swallow them
                     raise KeyboardInterrupt
                 if searcher is not None and not queue and len(running) < workers:
                     queue = searcher.next_trials(store.get_sweep(name))
@@ -774,8 +774,8 @@ def run_sweep(
 
 @contextmanager
 def _signals_as_flag() -> Iterator[StopFlag]:
-    """Inside, Ctrl-C and SIGTERM set the flag instead of interrupting whatever runs (in the
-    main thread; elsewhere signals are not ours and the flag stays down)."""
+    """Inside, Ctrl-C, SIGTERM and SIGHUP set the flag instead of interrupting whatever runs
+    (in the main thread; elsewhere signals are not ours and the flag stays down)."""
     if threading.current_thread() is not threading.main_thread():
         yield StopFlag()
         return
