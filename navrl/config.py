@@ -437,8 +437,19 @@ class ProgressReward:
     forth costs (without it a greedy DQN policy can spin left-right forever). The reward then
     depends on the last command, which the observation holds unless observation.last_command=false."""
 
+    distance: str = "straight"
+    """How the goal distance whose shrinking progress_per_m pays is measured: 'straight' (the
+    line to the goal) or 'geodesic' (the shortest way around the walls and obstacles of the
+    episode, on the world's 0.1 m grid, for this robot's footprint; Habitat's PointNav reward).
+    Only the reward uses it: the policy still sees the scan and the straight goal vector."""
+
     def __post_init__(self) -> None:
         require(self.obstacle_margin_m > 0, "obstacle_margin_m", f"must be > 0, got {self.obstacle_margin_m}")
+        require(
+            self.distance in ("straight", "geodesic"),
+            "distance",
+            f"must be 'straight' or 'geodesic', got {self.distance!r}",
+        )
 
 
 @dataclass(frozen=True)

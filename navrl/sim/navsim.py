@@ -16,6 +16,7 @@ from gymnasium.utils import seeding
 
 from navrl.config import SimConfig, apply_overrides
 from navrl.sim.bullet import SCAN_HEIGHT_M, BulletWorld, box_outline
+from navrl.sim.geodesic import DistanceField, grid_graph
 from navrl.sim.robot import ActionMap, Lidar, ObsLayout, integrate_unicycle
 from navrl.sim.snapshot import check_robots, generator, restore_arrays
 from navrl.sim.task import (
@@ -35,6 +36,7 @@ from navrl.sim.worlds import (
     clearance_grid,
     draw_layout,
     get_world,
+    grid_centers,
     with_layout_clearance,
 )
 
@@ -118,12 +120,20 @@ class NavSim:
             clearance = clearance_grid(world, fixed_boxes, fixed_cylinders)
             self._fixed_clearance.append(clearance)
             self._fixed_space.append(free_space(clearance, world, robot.radius_m, task.clearance_m))
+        reward_cfg = config.reward
+        self._geodesic = reward_cfg.kind == "progress" and reward_cfg.progress.distance == "geodesic"
+        self._fixed_graphs: dict[int, Any] = {}
+        """A world's grid graph, where no random obstacle changes it between episodes."""
+        self.fields: list[DistanceField | None] = [None] * num_robots
+        """Each robot's geodesic distance field to its goal (reward.progress.distance='geodesic')."""
 
         n = num_robots
         self.x, self.y, self.yaw = np.zeros(n), np.zeros(n), np.zeros(n)
         self.goal_x, self.goal_y = np.zeros(n), np.zeros(n)
         self.last_v, self.last_w = np.zeros(n), np.zeros(n)
         self.dist = np.zeros(n)
+        self.progress_dist = np.zeros(n)
+        """The goal distance the progress reward pays on: ``dist``, or the geodesic distance."""
         self.path_m = np.zeros(n)
         self.steps = np.zeros(n, dtype=np.int64)
         self.ranges_NB = np.full((n, config.lidar.n_beams), config.lidar.max_range_m)
@@ -242,9 +252,36 @@ class NavSim:
     def _layout_space(self, w: int, layout: Layout) -> FreeSpace:
         if len(layout.box_xy) + len(layout.cylinder_xy) == 0:
             return self._fixed_space[w]
-        world = self.worlds[w]
-        clearance = with_layout_clearance(self._fixed_clearance[w], world, layout, self._clearance_reach_m)
-        return free_space(clearance, world, self.config.robot.radius_m, self.config.task.clearance_m)
+        robot, task = self.config.robot, self.config.task
+        return free_space(self._clearance(w, layout), self.worlds[w], robot.radius_m, task.clearance_m)
+
+    def _clearance(self, w: int, layout: Layout) -> np.ndarray:
+        """World ``w``'s clearance grid with the layout's random obstacles (exact near them only)."""
+        if len(layout.box_xy) + len(layout.cylinder_xy) == 0:
+            return self._fixed_clearance[w]
+        fixed, world = self._fixed_clearance[w], self.worlds[w]
+        return with_layout_clearance(fixed, world, layout, self._clearance_reach_m)
+
+    def _distance_field(self, i: int) -> DistanceField:
+        """Robot i's geodesic distance field to its goal, in its episode's layout."""
+        w, layout = int(self.world_N[i]), self.layouts[i]
+        assert layout is not None
+        free = self._clearance(w, layout) > self.config.robot.radius_m  # where its centre may be
+        fixed = len(layout.box_xy) + len(layout.cylinder_xy) == 0
+        graph = self._fixed_graphs.get(w) if fixed else None
+        if graph is None:
+            graph = grid_graph(free, GRID_RESOLUTION_M)
+            if fixed:
+                self._fixed_graphs[w] = graph
+        xs, ys = grid_centers(self.worlds[w])
+        return DistanceField(graph, free, xs, ys, (float(self.goal_x[i]), float(self.goal_y[i])))
+
+    def _progress_distance(self, idx: np.ndarray | None) -> np.ndarray:
+        """The goal distance the progress reward pays on, of robots idx (None: all)."""
+        if not self._geodesic:
+            return self.dist if idx is None else self.dist[idx]
+        rows = range(self.n) if idx is None else idx.tolist()
+        return np.array([self.fields[i].at(self.x[i], self.y[i]) for i in rows])  # type: ignore[union-attr]
 
     def _draw_episode(
         self, w: int, rng: np.random.Generator, options: dict[str, Any]
@@ -302,6 +339,10 @@ class NavSim:
             self.origin_N2[idx, 1] + self.y[idx],
         )
         self.dist[idx] = np.hypot(self.goal_x[idx] - self.x[idx], self.goal_y[idx] - self.y[idx])
+        if self._geodesic:
+            for i in idx.tolist():
+                self.fields[i] = self._distance_field(i)
+        self.progress_dist[idx] = self._progress_distance(idx)
         self._scan(idx)
         return self._observe(idx, reset=True)
 
@@ -323,8 +364,9 @@ class NavSim:
         self.steps += 1
         w_prev_N = self.last_w
         self.last_v, self.last_w = v_N, w_N
-        d_prev = self.dist
+        d_prev = self.progress_dist
         self.dist = np.hypot(self.goal_x - self.x, self.goal_y - self.y)
+        self.progress_dist = self._progress_distance(None)
         self._scan(None)
         task = self.config.task
         success = ~collided & (self.dist <= task.goal_radius_m)
@@ -333,7 +375,7 @@ class NavSim:
         r = reward(
             self.config.reward,
             d_prev_N=d_prev,
-            d_now_N=self.dist,
+            d_now_N=self.progress_dist,
             min_range_N=self.true_ranges_NB.min(axis=1),
             v_N=v_N,
             w_N=w_N,
@@ -464,6 +506,7 @@ class NavSim:
         "last_v",
         "last_w",
         "dist",
+        "progress_dist",
         "path_m",
         "steps",
         "ranges_NB",
@@ -518,6 +561,10 @@ class NavSim:
             self._place_layout(i, layout)
             self.layouts[i] = layout
             self.rngs[i] = generator(rng_state)
+            if self._geodesic:  # a function of the layout and the goal: rebuilt, not saved
+                self.fields[i] = self._distance_field(i)
+        if "progress_dist" not in state:  # saved before the geodesic distance existed: straight
+            self.progress_dist = self.dist.copy()
         self.bullet.place_robots(self.robot_ids, self.origin_N2[:, 0] + self.x, self.origin_N2[:, 1] + self.y)
 
     def observations(self) -> np.ndarray:
