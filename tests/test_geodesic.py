@@ -16,7 +16,7 @@ from navrl.sim.navsim import NavSim
 from tests.helpers import assert_sim_continues_exactly
 
 GEODESIC = {"reward.progress.distance": "geodesic"}
-FORWARD = 0  # discrete action 0: full speed ahead, no turn
+FORWARD = SimConfig().discrete_actions.index((1.0, 0.0))  # full speed ahead, no turn
 
 
 def _field(free_HW: np.ndarray, goal_xy: tuple[float, float], cell: float = 0.1) -> DistanceField:
@@ -92,7 +92,7 @@ def test_the_observation_does_not_change_with_the_reward_distance():
         sim = _maze(distance)
         try:
             first = sim.reset_robots(np.array([0]))
-            steps = [sim.step(np.array([a]))[0] for a in (FORWARD, 2, 4, FORWARD)]
+            steps = [sim.step(np.array([a]))[0] for a in (FORWARD, 1, 4, FORWARD)]
             obs.append(np.concatenate([first, *steps]))
         finally:
             sim.close()
