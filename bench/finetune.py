@@ -11,6 +11,9 @@ For each seed S it runs, through the CLI as a user would (defaults everywhere, D
   every network; ``--replay`` adds ``--init-replay``, ``--set`` its settings, ``--tag`` another
   name than ``ft``): the same settings, started from the source's weights;
 
+``--world-set KEY=VALUE`` is a setting of both runs in W (not of the source): the task's
+variant, such as its reward; the runs from scratch are then named ``scratch-TAG-W-S``.
+
 then ``navrl eval RUN --episodes 200`` of both W runs and ``navrl eval boxes-S --world W``
 (what the source does in W untouched). It prints the validation success (the periodic
 evaluations, 50 episodes each) of both against steps, median over the seeds, and the steps
@@ -61,21 +64,26 @@ def main() -> None:
     parser.add_argument("--target", type=float, default=None, help="validation success to reach")
     parser.add_argument("--set", action="append", default=[], help="a setting of the fine-tuned runs")
     parser.add_argument(
+        "--world-set", action="append", default=[], help="a setting of both runs in the target world"
+    )
+    parser.add_argument(
         "--tag", default="ft", help="the fine-tuned runs' name prefix (variants side by side in one store)"
     )
     args = parser.parse_args()
     algo = ["--algo", args.algo]
     tune = [arg for item in args.set for arg in ("--set", item)] + (["--init-replay"] if args.replay else [])
+    task = [arg for item in args.world_set for arg in ("--set", item)]
+    scratch_name = f"scratch-{args.tag}" if task else "scratch"
     phases = [
         [(f"boxes-{s}", [*algo, "--seed", str(s)]) for s in args.seeds]
         + [
-            (f"scratch-{args.world}-{s}", [*algo, "--world", args.world, "--seed", str(s)])
+            (f"{scratch_name}-{args.world}-{s}", [*algo, "--world", args.world, "--seed", str(s), *task])
             for s in args.seeds
         ],
         [
             (
                 f"{args.tag}-{args.world}-{s}",
-                [*algo, "--world", args.world, "--seed", str(s), "--init-from", f"boxes-{s}", *tune],
+                [*algo, "--world", args.world, "--seed", str(s), "--init-from", f"boxes-{s}", *task, *tune],
             )
             for s in args.seeds
         ],
@@ -83,7 +91,7 @@ def main() -> None:
     for jobs in phases:  # the fine-tuned runs start from the first phase's
         train_all(args.store, jobs, episodes=200, workers=args.workers)
 
-    prefix = {"scratch": "scratch", "ft": args.tag}
+    prefix = {"scratch": scratch_name, "ft": args.tag}
     run = {(name, s): f"{prefix[name]}-{args.world}-{s}" for name in prefix for s in args.seeds}
     curves = {key: curve(args.store, name) for key, name in run.items()}
     target = args.target
