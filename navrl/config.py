@@ -594,7 +594,8 @@ class SimConfig:
         )
         require(len(self.discrete_actions) >= 2, "discrete_actions", "needs at least 2 actions")
         v_low = self.robot.v_min_mps / self.robot.v_max_mps
-        for i, (v, w) in enumerate(self.discrete_actions):
+        table = self.discrete_actions if self.action == "discrete" else ()  # unused when continuous
+        for i, (v, w) in enumerate(table):
             require(
                 v_low - 1e-9 <= v <= 1 + 1e-9,
                 f"discrete_actions[{i}]",
