@@ -122,6 +122,8 @@ class NavSim:
             self._fixed_space.append(free_space(clearance, world, robot.radius_m, task.clearance_m))
         reward_cfg = config.reward
         self._geodesic = reward_cfg.kind == "progress" and reward_cfg.progress.distance == "geodesic"
+        self._last_clearance: tuple[int, Layout | None, Any] = (-1, None, None)
+        """The last layout's clearance grid (world, layout, grid): a reset reads it twice."""
         self._fixed_graphs: dict[int, Any] = {}
         """A world's grid graph, where no random obstacle changes it between episodes."""
         self.fields: list[DistanceField | None] = [None] * num_robots
@@ -250,28 +252,31 @@ class NavSim:
                 self.bullet.park(body)
 
     def _layout_space(self, w: int, layout: Layout) -> FreeSpace:
-        if len(layout.box_xy) + len(layout.cylinder_xy) == 0:
+        if layout.empty:
             return self._fixed_space[w]
         robot, task = self.config.robot, self.config.task
         return free_space(self._clearance(w, layout), self.worlds[w], robot.radius_m, task.clearance_m)
 
     def _clearance(self, w: int, layout: Layout) -> np.ndarray:
         """World ``w``'s clearance grid with the layout's random obstacles (exact near them only)."""
-        if len(layout.box_xy) + len(layout.cylinder_xy) == 0:
+        if layout.empty:
             return self._fixed_clearance[w]
-        fixed, world = self._fixed_clearance[w], self.worlds[w]
-        return with_layout_clearance(fixed, world, layout, self._clearance_reach_m)
+        last_w, last_layout, grid = self._last_clearance
+        if last_layout is not layout or last_w != w:  # a reset asks twice (start and goal, field)
+            fixed, world = self._fixed_clearance[w], self.worlds[w]
+            grid = with_layout_clearance(fixed, world, layout, self._clearance_reach_m)
+            self._last_clearance = (w, layout, grid)
+        return grid
 
     def _distance_field(self, i: int) -> DistanceField:
         """Robot i's geodesic distance field to its goal, in its episode's layout."""
         w, layout = int(self.world_N[i]), self.layouts[i]
         assert layout is not None
         free = self._clearance(w, layout) > self.config.robot.radius_m  # where its centre may be
-        fixed = len(layout.box_xy) + len(layout.cylinder_xy) == 0
-        graph = self._fixed_graphs.get(w) if fixed else None
+        graph = self._fixed_graphs.get(w) if layout.empty else None
         if graph is None:
             graph = grid_graph(free, GRID_RESOLUTION_M)
-            if fixed:
+            if layout.empty:
                 self._fixed_graphs[w] = graph
         xs, ys = grid_centers(self.worlds[w])
         return DistanceField(graph, free, xs, ys, (float(self.goal_x[i]), float(self.goal_y[i])))
@@ -327,6 +332,8 @@ class NavSim:
             self.layouts[i] = layout
             self.x[i], self.y[i], self.yaw[i] = sx, sy, (syaw + math.pi) % (2 * math.pi) - math.pi
             self.goal_x[i], self.goal_y[i] = gx, gy
+            if self._geodesic:
+                self.fields[i] = self._distance_field(int(i))
             if self.config.randomize.active:  # after the episode's draws: the same episodes, another robot
                 self._draw_conditions(int(i), rng)
             self.past_v_NL[i] = self.past_w_NL[i] = 0.0
@@ -339,9 +346,6 @@ class NavSim:
             self.origin_N2[idx, 1] + self.y[idx],
         )
         self.dist[idx] = np.hypot(self.goal_x[idx] - self.x[idx], self.goal_y[idx] - self.y[idx])
-        if self._geodesic:
-            for i in idx.tolist():
-                self.fields[i] = self._distance_field(i)
         self.progress_dist[idx] = self._progress_distance(idx)
         self._scan(idx)
         return self._observe(idx, reset=True)

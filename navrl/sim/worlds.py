@@ -157,6 +157,11 @@ class Layout:
     cylinder_xy: np.ndarray
     """(n_cylinders, 2) centres (m)."""
 
+    @property
+    def empty(self) -> bool:
+        """No random obstacle: the world's fixed geometry alone."""
+        return len(self.box_xy) + len(self.cylinder_xy) == 0
+
 
 EMPTY_LAYOUT = Layout(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)))
 """A layout with no random obstacles."""
