@@ -271,15 +271,18 @@ OUTCOMES = ("success", "collision", "timeout")
 """How an episode ends (the simulator's ``info["outcome"]``, the store's episode rows)."""
 
 #: The default discrete action table, as (v / v_max, ω / ω_max): five turn rates at full
-#: speed, then turning on the spot to the right and to the left.
+#: speed, then the tightest turns to the right and to the left at a fifth of it (0.1 m/s, a
+#: 5 cm radius). Not on the spot: with (0, ±1) a greedy policy could stop for good, spinning
+#: beside its goal until the timeout — the DQN defaults' only failure (2-3.5% of the test
+#: episodes on the tuning seeds 101-102, 99.5% success both without it; in the maze 31%).
 DEFAULT_DISCRETE_ACTIONS: tuple[tuple[float, float], ...] = (
     (1.0, -1.0),
     (1.0, -0.5),
     (1.0, 0.0),
     (1.0, 0.5),
     (1.0, 1.0),
-    (0.0, -1.0),
-    (0.0, 1.0),
+    (0.2, -1.0),
+    (0.2, 1.0),
 )
 
 

@@ -77,7 +77,7 @@ def heading_policy(layout):
     def policy(obs: np.ndarray) -> np.ndarray:
         s = obs[:, layout.goal_sin]
         c = obs[:, layout.goal_cos]
-        # actions: 0..4 = full speed with ω = -1, -1/2, 0, 1/2, 1 × ω_max; 5, 6 turn on the spot
+        # actions: 0..4 = full speed with ω = -1, -1/2, 0, 1/2, 1 × ω_max; 5, 6 the tightest turns, slowly
         action = np.where(s > 0.3, 4, np.where(s < -0.3, 0, 2))
         action = np.where((c < 0) & (s >= 0), 6, np.where((c < 0) & (s < 0), 5, action))
         return action

@@ -308,16 +308,16 @@ def test_bad_config_values_name_the_field(overrides: dict, field: str) -> None:
 
 
 def test_a_speed_floor_checks_the_discrete_table_only_when_it_is_used() -> None:
-    """robot.v_min_mps > 0 with the default table (which turns on the spot): a discrete config
-    names the first entry below the floor; a continuous one, which never uses the table, runs."""
-    floor = {"robot.v_min_mps": 0.1}
-    with pytest.raises(ConfigError, match=r"discrete_actions\[5\]: v fraction 0.0 is outside \[0.2, 1\]"):
+    """A speed floor above the default table's slow turns (a fifth of v_max): a discrete config
+    names the first entry below it; a continuous one, which never uses the table, runs."""
+    floor = {"robot.v_min_mps": 0.15}
+    with pytest.raises(ConfigError, match=r"discrete_actions\[5\]: v fraction 0.2 is outside \[0.3, 1\]"):
         NavEnv(world="empty", overrides=floor)
     env = NavEnv(world="empty", action="continuous", overrides=floor)
     try:
         env.reset(seed=0)
         _, _, _, _, _ = env.step(np.array([-1.0, 1.0], dtype=np.float32))  # the slowest command
-        assert env.sim.last_v[0] == pytest.approx(0.1)
+        assert env.sim.last_v[0] == pytest.approx(0.15)
     finally:
         env.close()
 

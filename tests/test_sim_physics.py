@@ -14,6 +14,8 @@ from navrl.sim.bullet import MAX_RAYS_PER_CALL, BulletWorld, box_outline
 from navrl.sim.robot import beam_angles, integrate_unicycle
 
 EXACT = {"lidar.noise_std_m": 0.0, "lidar.dropout_prob": 0.0}
+ON_THE_SPOT = {"discrete_actions": [[1.0, w] for w in (-1, -0.5, 0, 0.5, 1)] + [[0.0, -1.0], [0.0, 1.0]]}
+"""The default table with its last two actions turning on the spot (the defaults turn slowly)."""
 
 
 def write_world(tmp_path: Path, body: str, name: str = "scene") -> str:
@@ -160,7 +162,7 @@ def test_reaching_the_goal_is_success() -> None:
 
 
 def test_step_limit_is_a_timeout_not_a_terminal() -> None:
-    env = NavEnv(world="empty", overrides={**EXACT, "task.max_steps": 5})
+    env = NavEnv(world="empty", overrides={**EXACT, **ON_THE_SPOT, "task.max_steps": 5})
     env.reset(seed=0, options={"start": (0.0, 0.0, 0.0), "goal": (2.0, 0.0)})
     for k in range(5):
         _, _, term, trunc, info = env.step(6)  # turn on the spot
@@ -171,7 +173,7 @@ def test_step_limit_is_a_timeout_not_a_terminal() -> None:
 
 
 def test_turning_on_the_spot_keeps_position_and_turns_by_omega_dt() -> None:
-    env = NavEnv(world="empty", overrides=EXACT)
+    env = NavEnv(world="empty", overrides={**EXACT, **ON_THE_SPOT})
     env.reset(seed=0, options={"start": (0.5, -0.5, 0.0), "goal": (-2.0, 0.0)})
     env.step(6)  # (0, +ω_max)
     assert (env.sim.x[0], env.sim.y[0]) == (0.5, -0.5)
@@ -218,7 +220,7 @@ def test_progress_reward_pays_for_distance_gained() -> None:
 
 
 def test_changing_the_turn_rate_costs_in_proportion_to_the_change() -> None:
-    env = NavEnv(world="empty", overrides={**EXACT, "reward.progress.obstacle_penalty": 0.0})
+    env = NavEnv(world="empty", overrides={**EXACT, **ON_THE_SPOT, "reward.progress.obstacle_penalty": 0.0})
     p = env.config.reward.progress
     env.reset(seed=0, options={"start": (0.0, 0.0, 0.0), "goal": (2.0, 2.0)})
     rewards = [env.step(a)[1] for a in (6, 6, 5, 3)]  # spin left, again, spin right, half left

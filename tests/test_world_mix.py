@@ -183,3 +183,18 @@ def test_a_mix_env_draws_the_world_of_its_episode():
             assert frame.ndim == 3 and frame.shape[2] == 3
     finally:
         env.close()
+
+
+def test_the_shipped_generalist_recipe_creates_a_run(tmp_path: Path, monkeypatch):
+    """generalist.toml: TD3 with a forward-speed floor, every world, the geodesic reward."""
+    monkeypatch.chdir(tmp_path)  # navrl's own copy, not a file here
+    db = str(tmp_path / "runs.db")
+    code, out = cli("create", "--config", "generalist.toml", "--seed", "3", "--store", db)
+    assert code == 0, out
+    with open_store(db) as store:
+        run = store.get_run(1)
+    sim = run.config["sim"]
+    assert run.algo == "td3" and sim["action"] == "continuous" and sim["robot"]["v_min_mps"] == 0.1
+    assert sim["reward"]["progress"]["distance"] == "geodesic"
+    worlds = ["empty", "pillars", "boxes", "warehouse", "corridor", "maze"]
+    assert [name for name, _ in sim["worlds"]] == worlds
