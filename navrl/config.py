@@ -297,7 +297,8 @@ class RobotConfig:
     radius_m: float = 0.15
     """Footprint radius (m); collision is contact of this disc with any wall or obstacle."""
     v_min_mps: float = 0.0
-    """Lowest forward speed (m/s); negative allows reversing."""
+    """Lowest forward speed (m/s); negative allows reversing, above 0 the robot never stops (a
+    deterministic TD3 policy can otherwise park for good: generalist.toml sets 0.1)."""
     v_max_mps: float = 0.5
     """Highest forward speed (m/s)."""
     omega_max_radps: float = 2.0
