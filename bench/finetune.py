@@ -89,7 +89,7 @@ def main() -> None:
         ],
     ]
     for jobs in phases:  # the fine-tuned runs start from the first phase's
-        train_all(args.store, jobs, episodes=200, workers=args.workers)
+        train_all(args.store, jobs, episodes=0, workers=args.workers)  # test_success evaluates below
 
     prefix = {"scratch": scratch_name, "ft": args.tag}
     run = {(name, s): f"{prefix[name]}-{args.world}-{s}" for name in prefix for s in args.seeds}
