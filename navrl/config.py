@@ -273,8 +273,8 @@ OUTCOMES = ("success", "collision", "timeout")
 #: The default discrete action table, as (v / v_max, ω / ω_max): five turn rates at full
 #: speed, then the tightest turns to the right and to the left at a fifth of it (0.1 m/s, a
 #: 5 cm radius). Not on the spot: with (0, ±1) a greedy policy could stop for good, spinning
-#: beside its goal until the timeout — the DQN defaults' only failure (2-3.5% of the test
-#: episodes on the tuning seeds 101-102, 99.5% success both without it; in the maze 31%).
+#: until the timeout — most of the DQN defaults' failures (tuning seeds 101 / 102 in boxes:
+#: 96.5 / 97.5% test success with them, 99.5 / 99.5% without; in the maze most timeouts).
 DEFAULT_DISCRETE_ACTIONS: tuple[tuple[float, float], ...] = (
     (1.0, -1.0),
     (1.0, -0.5),
