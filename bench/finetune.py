@@ -12,7 +12,8 @@ For each seed S it runs, through the CLI as a user would (defaults everywhere, D
   name than ``ft``): the same settings, started from the source's weights;
 
 ``--world-set KEY=VALUE`` is a setting of both runs in W (not of the source): the task's
-variant, such as its reward; the runs from scratch are then named ``scratch-TAG-W-S``.
+variant, such as its reward; the runs from scratch are then named ``scratch-TAG-W-S``
+(``--scratch-tag`` another TAG: the same runs from scratch against another fine-tuning).
 
 then ``navrl eval RUN --episodes 200`` of both W runs and ``navrl eval boxes-S --world W``
 (what the source does in W untouched). It prints the validation success (the periodic
@@ -69,11 +70,17 @@ def main() -> None:
     parser.add_argument(
         "--tag", default="ft", help="the fine-tuned runs' name prefix (variants side by side in one store)"
     )
+    parser.add_argument(
+        "--scratch-tag",
+        default=None,
+        help="with --world-set, the runs from scratch's name tag (default: --tag); another variant of "
+        "the fine-tuned runs then reuses the runs from scratch already in the store",
+    )
     args = parser.parse_args()
     algo = ["--algo", args.algo]
     tune = [arg for item in args.set for arg in ("--set", item)] + (["--init-replay"] if args.replay else [])
     task = [arg for item in args.world_set for arg in ("--set", item)]
-    scratch_name = f"scratch-{args.tag}" if task else "scratch"
+    scratch_name = f"scratch-{args.scratch_tag or args.tag}" if task else "scratch"
     phases = [
         [(f"boxes-{s}", [*algo, "--seed", str(s)]) for s in args.seeds]
         + [
