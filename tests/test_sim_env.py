@@ -316,7 +316,7 @@ def test_a_speed_floor_checks_the_discrete_table_only_when_it_is_used() -> None:
     env = NavEnv(world="empty", action="continuous", overrides=floor)
     try:
         env.reset(seed=0)
-        _, _, _, _, _ = env.step(np.array([-1.0, 1.0], dtype=np.float32))  # the slowest command
+        env.step(np.array([-1.0, 1.0], dtype=np.float32))  # the slowest command
         assert env.sim.last_v[0] == pytest.approx(0.15)
     finally:
         env.close()

@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from navrl.config import LidarConfig
+from navrl.config import DEFAULT_DISCRETE_ACTIONS, LidarConfig
 from navrl.sim import NavEnv
 from navrl.sim.bullet import MAX_RAYS_PER_CALL, BulletWorld, box_outline
 from navrl.sim.robot import beam_angles, integrate_unicycle
 
 EXACT = {"lidar.noise_std_m": 0.0, "lidar.dropout_prob": 0.0}
-ON_THE_SPOT = {"discrete_actions": [[1.0, w] for w in (-1, -0.5, 0, 0.5, 1)] + [[0.0, -1.0], [0.0, 1.0]]}
+ON_THE_SPOT = {"discrete_actions": [*DEFAULT_DISCRETE_ACTIONS[:-2], (0.0, -1.0), (0.0, 1.0)]}
 """The default table with its last two actions turning on the spot (the defaults turn slowly)."""
 
 
