@@ -861,6 +861,21 @@ class ScheduleConfig:
             return self.start + (self.end - self.start) * min(1.0, step / self.decay_steps)
         return self.end + (self.start - self.end) * math.exp(-step / self.decay_steps)
 
+    def step_at(self, value: float) -> int:
+        """The first env step at which the schedule has come to ``value`` (0 at or above its
+        start); a ValueError names why it never does (constant, rising, or below its end)."""
+        if value >= self.start:
+            return 0
+        if self.kind == "constant" or self.end >= self.start:
+            raise ValueError(f"it does not decay ({self.kind}, start {self.start:g}, end {self.end:g})")
+        if value < self.end or (self.kind == "exponential" and value == self.end):
+            raise ValueError(f"it never comes down to {value:g} (its end: {self.end:g})")
+        if self.kind == "linear":
+            step = (self.start - value) / (self.start - self.end) * self.decay_steps
+        else:
+            step = -self.decay_steps * math.log((value - self.end) / (self.start - self.end))
+        return math.ceil(step - 1e-9)
+
 
 @dataclass(frozen=True)
 class PrioritizedReplayConfig:
@@ -1312,10 +1327,12 @@ class InitConfig:
     replay: bool = False
     """Also start with the source's replay transitions (needs a checkpoint with a training state,
     and the same reward, discount and n-step settings, which made them)."""
-    exploration: str = "continue"
-    """How the fine-tuned run explores: 'continue' (its ε or noise schedule where the source's
-    stood at the checkpoint's step, no TD3 random warm-up: the trained policy acts from the
-    first step) or 'restart' (the schedule from its start, as a fresh run)."""
+    exploration: str | float = "continue"
+    """How the fine-tuned run explores, by where it enters its own ε or noise schedule:
+    'continue' (where the source's stood at the checkpoint's step), 'restart' (at its start,
+    as a fresh run) or a number (where the schedule comes down to that ε or σ: ε 1 → 0.05 over
+    40k entered at 0.5 falls from 0.5 to 0.05 in the remaining 18,947 steps). Entered past
+    its start, TD3 has no random warm-up: the trained policy acts from the first step."""
     checkpoint_id: int | None = None
     """Set by navrl when the run is created: the id of the checkpoint it starts from."""
     sha256: str | None = None
@@ -1333,9 +1350,11 @@ class InitConfig:
             self.run is None or self.run.strip() != "", "run", "must name a run (its id or name), or be none"
         )
         require(
-            self.exploration in ("restart", "continue"),
+            self.exploration in ("restart", "continue")
+            if isinstance(self.exploration, str)
+            else self.exploration >= 0,
             "exploration",
-            f"must be 'restart' or 'continue', got {self.exploration!r}",
+            f"must be 'restart', 'continue' or an ε / σ >= 0, got {self.exploration!r}",
         )
 
 

@@ -8,8 +8,9 @@ by the same reward, discount and n-step — and pins it: ``init.run`` becomes th
 ``init.checkpoint_id`` and ``init.sha256`` name the exact bytes. Anything wrong is one
 NavrlError and nothing is stored. When the run starts training, :func:`start_from_source`
 puts those bytes (checked again) into the fresh learner. What the new run keeps its own:
-optimizers, counters and generators; its exploration schedule (ε or noise) starts over, or with
-``init.exploration = "continue"`` where the source's stood at the checkpoint's step.
+optimizers, counters and generators; its exploration schedule (ε or noise) is entered where
+``init.exploration`` says: where the source's stood at the checkpoint's step ('continue'), at
+its start ('restart'), or where it comes down to a given ε or σ.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ def pin_source(store: Any, cfg: RunConfig) -> RunConfig:
             f"{cfg.env}; a run starts only from weights of its own algorithm and task"
         )
     _check_shapes(source_cfg, cfg, label)
+    entry_step(cfg)  # a number it can enter the schedule at
     try:
         checkpoint = store.find_checkpoint(source.id, init.checkpoint)
     except NavrlError as exc:
@@ -94,7 +96,10 @@ def start_from_source(store: Any, cfg: RunConfig, learner: Any) -> None:
             "weights it was created with (pruned or replaced)"
         )
     networks = _source_networks(store.load_checkpoint(checkpoint, part), part)
-    schedule_step = _schedule_step(networks, checkpoint.step) if init.exploration == "continue" else 0
+    if init.exploration == "continue":
+        schedule_step = _schedule_step(networks, checkpoint.step)
+    else:
+        schedule_step = entry_step(cfg)
     _start(learner, networks, replay=init.replay, label=label, schedule_step=schedule_step)
 
 
@@ -164,6 +169,20 @@ def _source_networks(blob: bytes, part: str) -> dict[str, Any]:
     if part == "state":
         return data["learner"]
     return {"policy": data["policy"]}
+
+
+def entry_step(cfg: RunConfig) -> int:
+    """The env step at which the run enters its exploration schedule by ``init.exploration``
+    'restart' (0) or a number; a NavrlError when the schedule never comes to that number."""
+    value = cfg.init.exploration
+    if isinstance(value, str):
+        return 0
+    algo = algorithm(cfg.algo)
+    key = f"{cfg.algo}.{algo.exploration}"
+    try:
+        return getattr(algo.settings(cfg), algo.exploration).step_at(value)
+    except ValueError as exc:
+        raise NavrlError(f"init.exploration={value:g}: {key} cannot be entered there: {exc}") from None
 
 
 def _schedule_step(networks: dict[str, Any], step: int) -> int:

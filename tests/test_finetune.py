@@ -4,6 +4,7 @@ over, what it keeps its own, the lineage it stores, and one line for every way i
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 import torch
 
 from navrl.checkpoints import decode
+from navrl.config import ScheduleConfig
 from navrl.learners.replay import ReplayBuffer, Transitions
 from navrl.runs import init_options, open_store, start_training
 from tests.helpers import cli, stored_run
@@ -96,9 +98,11 @@ def test_exploration_restarts_or_continues_where_the_source_stood(tmp_path: Path
     common = ("--algo", algo, "--config", str(fast), "--seed", "7", "--init-from", "src")
     _created(db, *common, "--name", "again", "--set", "init.exploration=restart")
     _created(db, *common, "--name", "on")  # continue: the default
+    key = "dqn.epsilon" if algo == "dqn" else "td3.exploration_noise"
+    _created(db, *common, "--name", "half", "--set", f"{key}.kind=linear", "--set", "init.exploration=0.25")
     with open_store(db) as store:
         learners = {}
-        for ref in ("again", "on"):
+        for ref in ("again", "on", "half"):
             trainer = start_training(store, store.get_run(ref), resume=False)
             learners[ref] = trainer.learner
             trainer.close()
@@ -117,6 +121,25 @@ def test_exploration_restarts_or_continues_where_the_source_stood(tmp_path: Path
         spread = np.abs(explored - greedy).max()
         assert 0 < spread < 1.0
     assert learners["on"].state()["counters"]["schedule_offset"] == 1000
+    half = learners["half"]  # entered where its own schedule comes down to 0.25
+    entered = half.epsilon if algo == "dqn" else half.noise_std
+    assert entered == pytest.approx(0.25, abs=1e-4) and half.state()["counters"]["schedule_offset"] > 0
+
+
+@pytest.mark.parametrize(
+    ("schedule", "value", "step"),
+    [
+        (dict(kind="linear", start=1.0, end=0.05, decay_steps=40_000), 0.5, 21_053),
+        (dict(kind="linear", start=1.0, end=0.05, decay_steps=40_000), 0.05, 40_000),
+        (dict(kind="linear", start=1.0, end=0.05, decay_steps=40_000), 1.5, 0),
+        (dict(kind="exponential", start=1.0, end=0.0, decay_steps=1000), math.exp(-2), 2000),
+        (dict(kind="constant", start=0.3), 0.3, 0),
+    ],
+)
+def test_a_schedule_is_entered_at_the_first_step_it_comes_to_a_value(schedule: dict, value: float, step: int):
+    config = ScheduleConfig(**schedule)
+    assert config.step_at(value) == step
+    assert config.value(step) <= value + 1e-12 and (step == 0 or config.value(step - 1) > value)
 
 
 def test_a_fine_tuned_source_passes_on_where_its_schedule_stood(tmp_path: Path, fast: Path):
@@ -134,7 +157,7 @@ def test_exploration_must_be_restart_or_continue(tmp_path: Path, fast: Path):
     db = str(tmp_path / "runs.db")
     code, out = cli("create", "--config", str(fast), "--set", "init.exploration=warm", "--store", db)
     assert code == 1 and len(out.strip().splitlines()) == 1
-    assert "init.exploration" in out and "'restart' or 'continue'" in out
+    assert "init.exploration" in out and "'restart', 'continue' or an ε / σ >= 0" in out
 
 
 def test_the_replay_comes_along_oldest_first(tmp_path: Path, tiny: Path):
@@ -235,6 +258,14 @@ def test_run_names_may_hold_colons():
         ),
         (["--init-replay"], "needs init.run"),
         (["--set", "init.checkpoint=newest"], "init.checkpoint: must be best, last or a step number"),
+        (
+            ["--init-from", "src", "--set", "dqn.epsilon.end=0.05", "--set", "init.exploration=0.01"],
+            "init.exploration=0.01: dqn.epsilon cannot be entered there: it never comes down to 0.01",
+        ),
+        (
+            ["--init-from", "src", "--set", "dqn.epsilon.kind=constant", "--set", "init.exploration=0.2"],
+            "init.exploration=0.2: dqn.epsilon cannot be entered there: it does not decay",
+        ),
     ],
 )
 def test_a_source_that_does_not_fit_is_one_line_and_nothing_is_stored(

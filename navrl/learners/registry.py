@@ -72,6 +72,9 @@ class Algorithm:
     """The settings that set its step sizes, named in the message of a diverged run."""
     explain: dict[str, str] = field(default_factory=dict)
     """The extra outputs of an explained policy step (name -> description)."""
+    exploration: str | None = None
+    """Its exploration schedule, a setting of its section (``epsilon``): what fine-tuning's
+    ``init.exploration`` enters (None: it has none)."""
     plans: bool = False
     """It optimises a plan on a model instead of learning from transitions (its training is
     :meth:`plan`, its checkpoint the plan)."""
@@ -130,6 +133,7 @@ ALGORITHMS: dict[str, Algorithm] = {
             policy_network=lambda s: s.network,
             step_size_keys="dqn.lr",
             explain={"q_values": "Q(s, a) of every discrete action (index = action)"},
+            exploration="epsilon",
         ),
         Algorithm(
             name="td3",
@@ -139,6 +143,7 @@ ALGORITHMS: dict[str, Algorithm] = {
             policy_network=lambda s: s.actor,
             step_size_keys="td3.actor_lr / td3.critic_lr",
             explain={"actor_output": "The actor's tanh output in [-1, 1]^A (before exploration noise)"},
+            exploration="exploration_noise",
         ),
         Algorithm(
             name="qlearning",
