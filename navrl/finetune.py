@@ -52,7 +52,7 @@ def pin_source(store: Any, cfg: RunConfig) -> RunConfig:
             f"{cfg.env}; a run starts only from weights of its own algorithm and task"
         )
     _check_shapes(source_cfg, cfg, label)
-    entry_step(cfg)  # a number it can enter the schedule at
+    _entry_step(cfg)  # a number it can enter the schedule at
     try:
         checkpoint = store.find_checkpoint(source.id, init.checkpoint)
     except NavrlError as exc:
@@ -99,7 +99,7 @@ def start_from_source(store: Any, cfg: RunConfig, learner: Any) -> None:
     if init.exploration == "continue":
         schedule_step = _schedule_step(networks, checkpoint.step)
     else:
-        schedule_step = entry_step(cfg)
+        schedule_step = _entry_step(cfg)
     _start(learner, networks, replay=init.replay, label=label, schedule_step=schedule_step)
 
 
@@ -171,7 +171,7 @@ def _source_networks(blob: bytes, part: str) -> dict[str, Any]:
     return {"policy": data["policy"]}
 
 
-def entry_step(cfg: RunConfig) -> int:
+def _entry_step(cfg: RunConfig) -> int:
     """The env step at which the run enters its exploration schedule by ``init.exploration``
     'restart' (0) or a number; a NavrlError when the schedule never comes to that number."""
     value = cfg.init.exploration
