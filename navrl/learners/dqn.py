@@ -138,7 +138,7 @@ class DQN:
         self.step = 0
         """Env transitions observed (all envs together)."""
         self.schedule_offset = 0
-        """Env steps the ε schedule starts in (fine-tuning with init.exploration='continue')."""
+        """Env steps the ε schedule starts in (fine-tuning: where init.exploration enters it)."""
         self.updates = 0
         """Gradient steps taken."""
         self.rounds = 0

@@ -142,8 +142,8 @@ class TD3:
         self.step = 0
         """Env transitions observed (all envs together)."""
         self.schedule_offset = 0
-        """Env steps the noise schedule starts in (fine-tuning with init.exploration='continue';
-        then no random warm-up either)."""
+        """Env steps the noise schedule starts in (fine-tuning: where init.exploration enters
+        it; past its start, no random warm-up either)."""
         self.updates = 0
         """Critic gradient steps taken."""
         self.actor_updates = 0
