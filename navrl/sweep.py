@@ -51,8 +51,8 @@ WORKER_RETRIES = 3
 MAX_TRIALS = 10_000
 #: How long Ctrl-C waits for the running trials to checkpoint and stop before Ray kills them.
 STOP_WAIT_S = 60.0
-#: How often a running trial asks the store whether its sweep was stopped.
-STOP_POLL_S = 2.0
+#: How often a running trial asks the store whether its sweep was stopped (one small query).
+STOP_POLL_S = 1.0
 #: How long a connection to a Ray address may take before it is called dead.
 CONNECT_TIMEOUT_S = 5.0
 
@@ -716,7 +716,7 @@ def run_sweep(
     address: str | None = None,
     retry_failed: bool = False,
     on_progress: Callable[[Sweep], None] | None = None,
-    poll_s: float = 2.0,
+    poll_s: float = 0.5,
 ) -> SweepRun:
     """Run sweep ``name``'s unfinished trials on Ray, ``workers`` at a time, until every trial
     has finished or failed (failed ones are tried again only with ``retry_failed``)."""

@@ -239,7 +239,10 @@ def test_an_interrupted_sweep_continues_where_it_stopped(tmp_path):
     db = str(tmp_path / "s.db")
     config = tmp_path / "tiny.toml"
     config.write_text(SLOW_TINY)
-    args = ["sweep", "cont", "--set", "dqn.double=false,true", "--seeds", "1", "--steps", "3000",
+    # 5,000 steps: the first trial must still be running when the stop reaches it. The sweep
+    # sees Ctrl-C within 0.5 s, the trial the store's stop request within 1 s: ~400 steps of
+    # the tiny config on the 2-core box, so a machine 10x faster still stops mid-run.
+    args = ["sweep", "cont", "--set", "dqn.double=false,true", "--seeds", "1", "--steps", "5000",
             "--workers", "1", "--config", str(config), "--store", db]  # fmt: skip
     sweep = subprocess.Popen([*NAVRL, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     first = _wait_for(lambda: _running_trial(db, 400), what="the first trial past a checkpoint")
@@ -249,13 +252,13 @@ def test_an_interrupted_sweep_continues_where_it_stopped(tmp_path):
     with Store.open(db) as store:
         stopped = store.get_run(first.id)
         # The trial's worker was asked to stop as Ctrl-C stops `navrl train`: it checkpointed.
-        assert stopped.status == "interrupted" and 400 <= stopped.steps_done < 3000
+        assert stopped.status == "interrupted" and 400 <= stopped.steps_done < 5000
     code = navrl("sweep", "cont", "--store", db, "--json", cwd=tmp_path)
     report = json.loads(code.stdout)
     assert [t["status"] for t in report["trials"]] == ["finished", "finished"]
     with Store.open(db) as store:
         steps = store.metric_history(first.id, "eval/success_rate").steps
-        assert len(steps) == len(set(steps)) and steps[-1] == 3000
+        assert len(steps) == len(set(steps)) and steps[-1] == 5000
 
 
 def test_an_optuna_search_asks_points_and_stores_each_as_trials(tmp_path, empty_url):
