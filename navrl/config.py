@@ -1627,8 +1627,9 @@ def build_run_config(
     for dotted, value in pairs.items():
         _set_dotted(data, dotted, value)
     section = "sim" if env == "nav" else "swingup"
-    explicit_action = "action" in from_file.get(section, {}) or f"{section}.action" in pairs
-    if not explicit_action:
+    in_file = from_file.get(section, {})
+    explicit_action = (isinstance(in_file, Mapping) and "action" in in_file) or f"{section}.action" in pairs
+    if not explicit_action and isinstance(data[section], dict):  # not a table: from_dict says so
         data[section]["action"] = ALGORITHM_ACTIONS.get(data.get("algo"), "discrete")
     _let_presets_replace_default_widths(data, from_file, pairs)
     return from_dict(RunConfig, data)

@@ -20,6 +20,7 @@ from navrl.errors import NavrlError
 from navrl.store import Run, RunOwnedError, Store, resolve_store_url
 from navrl.store.lease import owned_elsewhere
 from navrl.store.urls import is_sqlite, sqlite_path
+from navrl.store.values import MAX_INT
 
 if TYPE_CHECKING:  # the training modules import torch: only the functions that train load them
     from navrl.stopping import StopFlag
@@ -212,6 +213,8 @@ def start_training(store: Store, run: Run, *, resume: bool, steps: int | None = 
     owned = owned_elsewhere(run, "resume" if resume else "train")
     if owned is not None:  # checked again, atomically, when the run is claimed below
         raise RunOwnedError(owned)
+    if steps is not None and steps > MAX_INT:
+        raise NavrlError(f"--steps: {steps:.3g} is too large (at most {MAX_INT:,})")
     if steps is not None and steps <= run.steps_done:
         raise NavrlError(f"run {run.id} ({run.name}) has done {run.steps_done:,} steps; --steps must be more")
     if not resume and run.status != "created":

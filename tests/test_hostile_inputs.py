@@ -177,6 +177,27 @@ def test_a_set_table_merges_into_the_run_defaults():
         build_run_config(overrides=["dqn={lrr=0.1}"])
 
 
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--set", "sim=3"], "sim: expected a table of settings, got 3"),
+        (["--env", "swingup", "--set", "swingup=3"], "swingup: expected a table of settings, got 3"),
+        (["--config", "FILE"], "sim: expected a table of settings, got 3"),
+    ],
+)
+def test_a_task_section_that_is_not_a_table_is_one_line(args, needle, tmp_path):
+    (tmp_path / "c.toml").write_text("sim = 3\n")
+    db = tmp_path / "s.db"
+    refused(
+        "create",
+        *[str(tmp_path / "c.toml") if a == "FILE" else a for a in args],
+        "--store",
+        str(db),
+        needle=needle,
+    )
+    assert not db.exists() or Store.open(str(db)).list_runs() == []
+
+
 @pytest.mark.parametrize("value", ["1e400", "inf", "-inf", "nan"])
 def test_non_finite_numbers_are_refused(value, tmp_path):
     db = tmp_path / "s.db"

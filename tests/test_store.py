@@ -308,6 +308,8 @@ def test_bad_run_arguments_are_store_value_errors(store):
         new_run(store, config={"bad": {1, 2}})
     with pytest.raises(StoreValueError, match="tags must be a list"):
         new_run(store, tags="one")
+    with pytest.raises(StoreValueError, match="steps_planned must be at most 9,223,372,036,854,775,807"):
+        new_run(store, steps_planned=2**63)
     assert store.list_runs() == []
 
 

@@ -141,6 +141,7 @@ def test_a_run_split_by_resume_equals_the_uninterrupted_run(tmp_path: Path, fast
     assert code == 0, out
     with Store.open(db) as st:
         assert_same_training(st, "straight", "split")
+        assert st.get_run("split").config["train"]["steps"] == 3000  # the settings follow the plan
 
 
 def test_stop_at_success_ends_a_validated_run_and_resumes_exactly(tmp_path: Path, fast: Path) -> None:
@@ -263,6 +264,8 @@ def test_finished_runs_and_runs_without_checkpoints_are_refused_clearly(
     assert code == 1 and "`navrl resume 1 --steps N`" in out
     code, out = cli("resume", "1", "--steps", "500", "--store", db)
     assert code == 1 and "--steps must be more" in out
+    code, out = cli("resume", "1", "--steps", str(10**23), "--store", db)
+    assert code == 1 and "--steps: 1e+23 is too large" in out and "Traceback" not in out
     assert cli("create", "--store", db)[0] == 0
     code, out = cli("eval", "2", "--store", db)
     assert code == 1 and "checkpoint" in out and "Traceback" not in out

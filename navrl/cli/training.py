@@ -169,7 +169,12 @@ def train(
 def resume(
     run_ref: RunArg,
     steps: Annotated[
-        int | None, typer.Option("--steps", min=1, help="Train to this many steps in all (extends the plan).")
+        int | None,
+        typer.Option(
+            "--steps",
+            min=1,
+            help="Train to this many steps in all: the new plan, more than the run has done.",
+        ),
     ] = None,
     store: StoreOpt = None,
     as_json: JsonOpt = False,

@@ -318,6 +318,11 @@ def update_run(session: Session, ref: RunRef, changes: Mapping[str, Any], *, url
         _check_name_free(session, changes["name"], run_id=row.id)
     for column, value in changes.items():
         setattr(row, column, value)
+    train = row.config.get("train") if isinstance(row.config, dict) else None
+    if "steps_planned" in changes and isinstance(train, dict) and "steps" in train:
+        # The stored settings follow the plan (`navrl resume --steps`): `runs show` and
+        # `compare --where train.steps=N` read them. Only a run's creation reads train.steps.
+        row.config = {**row.config, "train": {**train, "steps": changes["steps_planned"]}}
     return _run_dc(row)
 
 

@@ -12,6 +12,8 @@ from navrl.store.errors import StoreValueError
 from navrl.store.models import NAME_LENGTH
 
 _FLOAT_TAG = "$float"
+MAX_INT = 2**63 - 1
+"""The largest integer a column holds (SQLite's INTEGER, PostgreSQL's BIGINT)."""
 
 
 def _encode_json(value: Any, path: str = "config") -> Any:
@@ -56,6 +58,8 @@ def _as_int(value: Any, what: str, *, minimum: int | None = 0) -> int:
         raise StoreValueError(f"{what} must be an integer, got {value!r}") from None
     if minimum is not None and number < minimum:
         raise StoreValueError(f"{what} must be >= {minimum}, got {number}")
+    if number > MAX_INT:
+        raise StoreValueError(f"{what} must be at most {MAX_INT:,} (a 64-bit integer), got {number:.3g}")
     return number
 
 
