@@ -1145,3 +1145,38 @@ def test_db_command_in_a_real_process(tmp_path):
 if __name__ == "__main__":
     role, url, number = sys.argv[1:]
     (concurrent_writer if role == "concurrent" else crash_writer)(url, int(number))
+
+
+def test_a_deleted_runs_id_is_never_given_out_again(store):
+    first, newest = new_run(store, name="first"), new_run(store, name="newest")
+    store.delete_run(newest.id)  # the largest id: SQLite without AUTOINCREMENT would hand it out again
+    assert new_run(store, name="next").id == newest.id + 1 and first.id < newest.id
+
+
+def test_upgrading_to_0006_keeps_every_row_and_ends_id_reuse(db_path):
+    from alembic import command
+
+    url = f"sqlite:///{db_path}"
+    with Store.open(url) as store:
+        kept = new_run(store, name="kept")
+        fill(store, kept)
+        store.delete_run(new_run(store, name="gone").id)
+    command.downgrade(schema_module.alembic_config(url=url), "0005")
+    counts = "SELECT " + ", ".join(
+        f"(SELECT count(*) FROM {table})" for table in ("runs", "metrics", "checkpoints", "evaluations")
+    )
+    before = rows_of(db_path, counts)
+    assert "AUTOINCREMENT" not in rows_of(db_path, "SELECT sql FROM sqlite_master WHERE name = 'runs'")[0][0]
+    upgrade(url)
+    assert rows_of(db_path, counts) == before == [(1, 50, 1, 2)]
+    assert "AUTOINCREMENT" in rows_of(db_path, "SELECT sql FROM sqlite_master WHERE name = 'runs'")[0][0]
+    check_sqlite_file(url)
+    with Store.open(url) as store:
+        assert store.get_run("kept").steps_planned == 10_000  # constraints kept: a bad status is refused
+        with pytest.raises(sqlite3.IntegrityError, match="ck_runs_status"), raw(db_path) as connection:
+            connection.execute("UPDATE runs SET status = 'lost'")
+        later = new_run(store, name="later")
+        store.delete_run(later.id)
+        assert new_run(store, name="last").id == later.id + 1
+        store.delete_run(kept.id)  # the children still cascade
+    assert rows_of(db_path, counts) == [(1, 0, 0, 0)]
