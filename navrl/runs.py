@@ -45,26 +45,29 @@ def open_store(url: str | None, *, create: bool = False) -> Store:
     return Store.open(resolved)
 
 
-def create_run(
-    store: Store,
+def create_run(store: Store, *, name: str | None = None, **settings: Any) -> Run:
+    """Store a new run (status `created`) of :func:`new_run_config` ``(**settings)``."""
+    return store_new_run(store, new_run_config(**settings), name=name)
+
+
+def new_run_config(
     *,
     algo: str | None = None,
     world: str | None = None,
     steps: int | None = None,
     seed: int | None = None,
-    name: str | None = None,
     config_file: str | Path | None = None,
     overrides: Iterable[str] | None = None,
     envs: int | None = None,
     env: str | None = None,
     init_from: str | None = None,
     init_replay: bool | None = None,
-) -> Run:
-    """Store a new run (status `created`): defaults < ``config_file`` < the named options <
+):
+    """The config of a new run: defaults < ``config_file`` < the named options <
     ``overrides`` (``key=value``). A world that is unknown or too small for the task, a
     learner larger than this machine's memory, or a mirror the sensor or the action table
-    cannot have, or a source of weights (``init.run``) that does not fit, fails before anything
-    is stored."""
+    cannot have fails here, before any store is opened (a source of weights, ``init.run``, is
+    checked when the run is stored: :func:`store_new_run`)."""
     options = {
         key: value
         for key, value in (
@@ -79,19 +82,33 @@ def create_run(
         )
         if value is not None
     }
-    cfg = checked_config(store, options=options, config_file=config_file, overrides=overrides or [])
+    return checked_config(None, options=options, config_file=config_file, overrides=overrides or [])
+
+
+def store_new_run(store: Store, cfg, *, name: str | None = None) -> Run:
+    """Store a new run (status `created`) of config ``cfg`` (:func:`new_run_config`), its
+    source of weights checked and pinned first; a source that does not fit stores nothing."""
+    if _starts_from_a_source(cfg):
+        from navrl.finetune import pin_source  # torch: only for a run that starts from another's weights
+
+        cfg = pin_source(store, cfg)
     return store.create_run(**run_columns(cfg), name=name)
 
 
+def _starts_from_a_source(cfg) -> bool:
+    return cfg.init.run is not None or cfg.init.replay
+
+
 def checked_config(
-    store: Store,
+    store: Store | None,
     *,
     options: dict[str, Any],
     config_file: str | Path | None = None,
     overrides: Iterable[str] = (),
 ):
     """The config of a run to create (defaults < ``config_file`` < ``options``, dotted keys <
-    ``overrides``), checked as :func:`create_run` checks it; nothing is stored."""
+    ``overrides``), checked as :func:`create_run` checks it (its source of weights only with
+    a ``store``); nothing is stored."""
     from navrl.config import build_run_config
 
     cfg = build_run_config(
@@ -104,8 +121,8 @@ def checked_config(
         from navrl.sim.swingup import OBS_SIZE
 
         check_memory(cfg, OBS_SIZE, len(cfg.swingup.discrete_forces_n) if cfg.action == "discrete" else 1)
-    if cfg.init.run is not None or cfg.init.replay:
-        from navrl.finetune import pin_source  # torch: only for a run that starts from another's weights
+    if store is not None and _starts_from_a_source(cfg):
+        from navrl.finetune import pin_source
 
         cfg = pin_source(store, cfg)
     return cfg

@@ -364,3 +364,19 @@ def test_sigterm_after_the_command_is_done_exits_zero():
     )
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, (proc.returncode, proc.stderr)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["train", "--algo", "foo"],
+        ["train", "--set", "dqn.lrr=1"],
+        ["create", "--set", "sim.lidar.n_beams=0"],
+        ["train", "--init-from", "nowhere"],
+    ],
+)
+def test_a_mistake_in_a_new_runs_settings_leaves_no_store_behind(args, tmp_path):
+    db = tmp_path / "new.db"
+    code, out = cli(*args, "--store", str(db))
+    assert code == 1 and "Traceback" not in out and len(out.strip().splitlines()) == 1, out
+    assert not db.exists() and list(tmp_path.iterdir()) == []

@@ -201,7 +201,15 @@ def _open_store(url: str | None, *, create: bool = False):
     return open_store(url, create=create)
 
 
-def _create(store, **options):
-    from navrl.runs import create_run
+def _new_config(**settings):
+    """A new run's config from the command's options, checked before any store is opened:
+    a mistake in them leaves no store behind."""
+    from navrl.runs import new_run_config
 
-    return create_run(store, **options)
+    return new_run_config(**settings)
+
+
+def _store_new(store, cfg, name: str | None):
+    from navrl.runs import store_new_run
+
+    return store_new_run(store, cfg, name=name)

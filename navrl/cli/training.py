@@ -22,8 +22,9 @@ from navrl.cli.app import (
     StepsOpt,
     StoreOpt,
     WorldOpt,
-    _create,
+    _new_config,
     _open_store,
+    _store_new,
     app,
     console,
     err_console,
@@ -60,21 +61,21 @@ def create(
     as_json: JsonOpt = False,
 ) -> None:
     """Create a run (config: defaults < --config file < --set) without training it."""
-    with user_errors(), _open_store(store, create=True) as st:
-        run = _create(
-            st,
+    with user_errors():
+        cfg = _new_config(
             algo=algo,
             env=env,
             world=world,
             steps=steps,
             seed=seed,
-            name=name,
             config_file=config,
             overrides=overrides,
             envs=envs,
             init_from=init_from,
             init_replay=init_replay,
         )
+        with _open_store(store, create=cfg.init.run is None and not cfg.init.replay) as st:
+            run = _store_new(st, cfg, name)
     if as_json:
         print_json({"id": run.id, "name": run.name, "status": run.status})
     else:
@@ -139,30 +140,32 @@ def train(
     as_json: JsonOpt = False,
 ) -> None:
     """Create a run and train it (or train a run made by `navrl create`). Ctrl-C checkpoints."""
-    with user_errors(), _open_store(store, create=True) as st:
+    with user_errors():
+        cfg = None
         if run_ref is not None:
             given = [algo, env, world, steps, seed, name, config, overrides, envs, init_from, init_replay]
             if any(v is not None for v in given):
                 raise NavrlError(
                     "settings apply when a run is created; `navrl train RUN` trains it as created"
                 )
-            run = st.get_run(run_ref)
         else:
-            run = _create(
-                st,
+            cfg = _new_config(
                 algo=algo,
                 env=env,
                 world=world,
                 steps=steps,
                 seed=seed,
-                name=name,
                 config_file=config,
                 overrides=overrides,
                 envs=envs,
                 init_from=init_from,
                 init_replay=init_replay,
             )
-        _train_run(st, run, resume=False, as_json=as_json)
+        # A new store only for a new run that starts from no other run (a source lives in the store).
+        fresh = cfg is not None and cfg.init.run is None and not cfg.init.replay
+        with _open_store(store, create=fresh) as st:
+            run = st.get_run(run_ref) if cfg is None else _store_new(st, cfg, name)
+            _train_run(st, run, resume=False, as_json=as_json)
 
 
 @app.command()
