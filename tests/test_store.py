@@ -176,6 +176,10 @@ def test_store_url_comes_from_flag_then_env_then_default(tmp_path, monkeypatch):
     assert resolve_store_url("sqlite:///relative.db") == "sqlite:///relative.db"
     assert resolve_store_url(":memory:") == "sqlite://"
     assert resolve_store_url("~/x.db") == f"sqlite:///{Path.home() / 'x.db'}"
+    monkeypatch.setenv("NAVRL_STORE", " ")  # an empty variable is an unset one
+    assert resolve_store_url() == f"sqlite:///{tmp_path / 'navrl.db'}"
+    with pytest.raises(StoreOpenError, match="--store is empty"):  # an empty flag is a mistake
+        resolve_store_url(" ")
 
 
 @pytest.mark.parametrize("bad", ["://nowhere", "sqlite://u:p@host:port/db"])

@@ -19,12 +19,17 @@ DEFAULT_STORE_PATH = "navrl.db"
 
 
 def resolve_store_url(store: str | None = None) -> str:
-    """The store URL: ``store`` (``--store``), else ``$NAVRL_STORE``, else ``./navrl.db``.
+    """The store URL: ``store`` (``--store``, which may not be empty), else ``$NAVRL_STORE``
+    (empty: unset), else ``./navrl.db``.
 
     A value with ``://`` is a SQLAlchemy URL and is kept as given; anything else is a
     SQLite file path, made absolute (``:memory:`` is an in-memory database).
     """
-    text = (store or os.environ.get(STORE_ENV) or DEFAULT_STORE_PATH).strip()
+    if store is not None and not store.strip():
+        raise StoreOpenError(
+            f"--store is empty; give a file path or a database URL, or leave it out for {DEFAULT_STORE_PATH}"
+        )
+    text = (store or os.environ.get(STORE_ENV, "").strip() or DEFAULT_STORE_PATH).strip()
     if "://" in text:
         try:
             make_url(text)
