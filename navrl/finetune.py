@@ -43,7 +43,11 @@ def pin_source(store: Any, cfg: RunConfig) -> RunConfig:
     try:
         source = store.get_run(init.run)
     except NavrlError as exc:
-        raise NavrlError(f"--init-from: {exc}") from None
+        run, _, which = init.run.rpartition(":")
+        hint = (  # no run name holds a colon: what follows it was meant as the checkpoint
+            f" (after ':' comes the checkpoint: best, last or a step number, not {which!r})" if run else ""
+        )
+        raise NavrlError(f"--init-from: {exc}{hint}") from None
     label = f"run {source.id} ({source.name})"
     source_cfg = run_config(source)
     if (source_cfg.env, source_cfg.algo) != (cfg.env, cfg.algo):

@@ -236,6 +236,10 @@ def test_run_names_may_hold_colons():
     ("args", "needle"),
     [
         (["--init-from", "nope"], "--init-from: no run 'nope'"),
+        (
+            ["--init-from", "src:newest"],
+            "(after ':' comes the checkpoint: best, last or a step number, not 'newest')",
+        ),
         (["--init-from", "src:777"], "has no checkpoint at step 777"),
         (["--init-from", "src", "--set", "sim.lidar.n_beams=18"], "has observation size 41, this run 23"),
         (
