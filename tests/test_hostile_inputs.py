@@ -325,6 +325,9 @@ def test_store_messages(tmp_path, trained):
     truncated = tmp_path / "t.db"
     truncated.write_bytes(trained.read_bytes()[:5000])
     refused("runs", "list", "--store", str(truncated), needle="is damaged: truncated or overwritten")
+    (tmp_path / "short.toml").write_text("a = 1\n")  # a small file that never was a store
+    out = refused("runs", "list", "--store", str(tmp_path / "short.toml"), needle="file is not a database")
+    assert "damaged" not in out and (tmp_path / "short.toml").read_text() == "a = 1\n"
     zero = tmp_path / "z.db"
     zero.write_bytes(trained.read_bytes())
     with sqlite3.connect(zero) as connection:

@@ -134,7 +134,11 @@ def _open_error(exc: SQLAlchemyError, url: str) -> StoreOpenError:
         reason, hint = f"directory {path.parent} does not exist", "create it first"
     elif "not a database" in reason or "malformed" in reason:
         size = path.stat().st_size if path.exists() else 0
-        if 0 < size < 100 or "malformed" in reason:  # shorter than a SQLite header, or broken inside
+        with open(path, "rb") as f:  # a truncated store still starts like one; another file does not
+            sqlite_like = b"SQLite format 3\x00".startswith(f.read(16)[: max(size, 1)])
+        if (
+            0 < size < 100 and sqlite_like
+        ) or "malformed" in reason:  # shorter than a header, or broken inside
             reason = f"{reason} ({path} is damaged: truncated or overwritten, {size:,} bytes)"
             hint = "restore it from a backup"
         else:
