@@ -134,8 +134,11 @@ def _open_error(exc: SQLAlchemyError, url: str) -> StoreOpenError:
         reason, hint = f"directory {path.parent} does not exist", "create it first"
     elif "not a database" in reason or "malformed" in reason:
         size = path.stat().st_size if path.exists() else 0
-        with open(path, "rb") as f:  # a truncated store still starts like one; another file does not
-            sqlite_like = b"SQLite format 3\x00".startswith(f.read(16)[: max(size, 1)])
+        try:  # a truncated store still starts like one; another file does not
+            with open(path, "rb") as f:
+                sqlite_like = size > 0 and b"SQLite format 3\x00".startswith(f.read(16)[:size])
+        except OSError:
+            sqlite_like = False
         if (
             0 < size < 100 and sqlite_like
         ) or "malformed" in reason:  # shorter than a header, or broken inside
