@@ -88,15 +88,21 @@ def new_run_config(
 def store_new_run(store: Store, cfg, *, name: str | None = None) -> Run:
     """Store a new run (status `created`) of config ``cfg`` (:func:`new_run_config`), its
     source of weights checked and pinned first; a source that does not fit stores nothing."""
-    if _starts_from_a_source(cfg):
-        from navrl.finetune import pin_source  # torch: only for a run that starts from another's weights
-
-        cfg = pin_source(store, cfg)
-    return store.create_run(**run_columns(cfg), name=name)
+    return store.create_run(**run_columns(_pinned(store, cfg)), name=name)
 
 
-def _starts_from_a_source(cfg) -> bool:
+def starts_from_a_source(cfg) -> bool:
+    """Whether a run of ``cfg`` starts from another run's weights or replay (``init.run``)."""
     return cfg.init.run is not None or cfg.init.replay
+
+
+def _pinned(store: Store, cfg):
+    """``cfg`` with its source of weights checked and pinned (:func:`navrl.finetune.pin_source`)."""
+    if not starts_from_a_source(cfg):
+        return cfg
+    from navrl.finetune import pin_source  # torch: only for a run that starts from another's weights
+
+    return pin_source(store, cfg)
 
 
 def checked_config(
@@ -121,11 +127,7 @@ def checked_config(
         from navrl.sim.swingup import OBS_SIZE
 
         check_memory(cfg, OBS_SIZE, len(cfg.swingup.discrete_forces_n) if cfg.action == "discrete" else 1)
-    if store is not None and _starts_from_a_source(cfg):
-        from navrl.finetune import pin_source
-
-        cfg = pin_source(store, cfg)
-    return cfg
+    return cfg if store is None else _pinned(store, cfg)
 
 
 def run_columns(cfg) -> dict[str, Any]:

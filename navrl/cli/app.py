@@ -209,6 +209,14 @@ def _new_config(**settings):
     return new_run_config(**settings)
 
 
+def _open_for_new_run(url: str | None, cfg):
+    """The store a new run of ``cfg`` goes to: made if missing, unless the run starts from
+    another run's weights (which must be in it)."""
+    from navrl.runs import open_store, starts_from_a_source
+
+    return open_store(url, create=not starts_from_a_source(cfg))
+
+
 def _store_new(store, cfg, name: str | None):
     from navrl.runs import store_new_run
 

@@ -23,6 +23,7 @@ from navrl.cli.app import (
     StoreOpt,
     WorldOpt,
     _new_config,
+    _open_for_new_run,
     _open_store,
     _store_new,
     app,
@@ -74,7 +75,7 @@ def create(
             init_from=init_from,
             init_replay=init_replay,
         )
-        with _open_store(store, create=cfg.init.run is None and not cfg.init.replay) as st:
+        with _open_for_new_run(store, cfg) as st:
             run = _store_new(st, cfg, name)
     if as_json:
         print_json({"id": run.id, "name": run.name, "status": run.status})
@@ -161,9 +162,7 @@ def train(
                 init_from=init_from,
                 init_replay=init_replay,
             )
-        # A new store only for a new run that starts from no other run (a source lives in the store).
-        fresh = cfg is not None and cfg.init.run is None and not cfg.init.replay
-        with _open_store(store, create=fresh) as st:
+        with _open_store(store) if cfg is None else _open_for_new_run(store, cfg) as st:
             run = st.get_run(run_ref) if cfg is None else _store_new(st, cfg, name)
             _train_run(st, run, resume=False, as_json=as_json)
 
