@@ -252,11 +252,26 @@ class Filter:
             found = run.id in (sweep_runs or {}).get(str(self.value), set())
         elif self.key == "tag":
             found = any(_equal(t, self.value) for t in run.tags)
-        elif self.key in RUN_KEYS:
-            found = _equal(getattr(run, self.key), self.value)
         else:
-            found = _equal(run_settings(run).get(self.key, _ABSENT), self.value)
+            found = _equal(self.stored(run), self.value)
         return found != self.negate
+
+    def stored(self, run: Run) -> Any:
+        """The run's value of this filter's key (a column or a setting; _ABSENT: none)."""
+        return getattr(run, self.key) if self.key in RUN_KEYS else run_settings(run).get(self.key, _ABSENT)
+
+    def mistyped(self, runs: Sequence[Run]) -> str | None:
+        """Why no run can match: a word where every run holds a number (``seed=abc``)."""
+        if (
+            self.key in ("sweep", "tag")
+            or not isinstance(self.value, str)
+            or self.value.lower() in _NONE_WORDS
+        ):
+            return None
+        held = [v for v in (self.stored(r) for r in runs) if v is not _ABSENT]
+        if held and all(isinstance(v, int | float) and not isinstance(v, bool) for v in held):
+            return f"{self.key} holds numbers (e.g. {held[0]}), not the word {self.value!r}"
+        return None
 
 
 _ABSENT = object()
@@ -319,7 +334,8 @@ def select_runs(
     chosen = [r for r in runs if all(f.matches(r, sweep_runs) for f in filters)]
     if not chosen:
         what = "the store has no runs" if not runs else "no run matches " + " and ".join(where)
-        raise NavrlError(f"nothing to {purpose}: {what}")
+        why = [reason for f in filters if (reason := f.mistyped(runs)) is not None]
+        raise NavrlError(f"nothing to {purpose}: {what}" + "".join(f"; {reason}" for reason in why))
     return chosen
 
 

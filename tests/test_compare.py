@@ -152,8 +152,14 @@ def test_where_filters_on_settings_status_and_names(ablation: Store) -> None:
         compare(ablation, where=["dqn.duelling=true"])
     with pytest.raises(NavrlError, match=r"not of the form key=value"):
         compare(ablation, where=["dqn.dueling"])
-    with pytest.raises(NavrlError, match=r"nothing to compare: no run matches sim.world=maze"):
+    with pytest.raises(NavrlError, match=r"nothing to compare: no run matches sim.world=maze$"):
         compare(ablation, where=["sim.world=maze"])
+    with pytest.raises(
+        NavrlError, match=r"no run matches seed=abc; seed holds numbers \(e.g. \d+\), not the word 'abc'"
+    ):
+        compare(ablation, where=["seed=abc"])
+    with pytest.raises(NavrlError, match=r"dqn.lr holds numbers .*, not the word 'fast'"):
+        compare(ablation, where=["dqn.lr=fast", "status=finished"])
 
 
 def test_group_by_given_keys(ablation: Store) -> None:
