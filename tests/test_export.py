@@ -353,6 +353,15 @@ def test_bad_run_checkpoint_or_format(db: str, tmp_path: Path, args: list[str], 
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize(("fmt", "name"), [("onnx", "p.txt"), ("onnx", "p.pt"), ("torchscript", "p.onnx")])
+def test_an_output_named_for_another_kind_of_file_is_refused(
+    db: str, tmp_path: Path, fmt: str, name: str
+) -> None:
+    code, out = cli("export", "checkpoint", "dq", "--format", fmt, "-o", str(tmp_path / name), "--store", db)
+    assert_one_line_failure(code, out, "name it *.onnx" if fmt == "onnx" else "name it *.pt or *.pth")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_unwritable_output_paths(db: str, tmp_path: Path) -> None:
     a_file = tmp_path / "file.txt"
     a_file.write_text("")
@@ -383,7 +392,7 @@ def test_outputs_that_would_replace_the_store_a_device_or_hit_a_folder_fail_firs
     if Path("/dev/null").exists():
         outputs.append(("/dev/null", "not a regular file (a character device)"))
     for output, needle in outputs:
-        code, out = cli("export", "checkpoint", "dq", "--format", "torchscript", "-o", output, "--store", db)
+        code, out = cli("export", "checkpoint", "dq", "-o", output, "--store", db)
         assert_one_line_failure(code, out, "cannot write", needle)
     assert old.read_text() == "the previous model"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["y.onnx", "y.onnx.json"]

@@ -63,13 +63,13 @@ def guard_outputs(
     *,
     inputs: tuple[str | Path | None, ...] = (),
     store: str | None = None,
-    suffix: str | None = None,
+    suffix: str | tuple[str, ...] | None = None,
 ) -> list[Path]:
     """The one check of the files a command is told to write (``-o``, ``--record``, ``--plot``),
     made before any work: :func:`navrl.outputs.check_output`, with the command's input files
     and the files of the store it would use (``--store``, ``$NAVRL_STORE`` or the default)
-    protected; ``suffix`` (``.png``): the only kind of file these outputs can be. Returns the
-    protected list, for the writer to check again."""
+    protected; ``suffix`` (``.png``, or a tuple of them): the only kinds of file these outputs
+    can be. Returns the protected list, for the writer to check again."""
     from navrl.outputs import check_output
     from navrl.store import resolve_store_url
     from navrl.store.urls import store_files
@@ -81,9 +81,11 @@ def guard_outputs(
         if path is None:
             continue
         check_output(path, protect=protect)
-        if suffix is not None and not str(path).lower().endswith(suffix):
-            kind = suffix.lstrip(".").upper()
-            raise NavrlError(f"cannot write {path}: {option} writes a {kind} file; name it *{suffix}")
+        suffixes = (suffix,) if isinstance(suffix, str) else suffix
+        if suffixes and not str(path).lower().endswith(suffixes):
+            kind = suffixes[0].lstrip(".").upper()
+            names = " or ".join(f"*{s}" for s in suffixes)
+            raise NavrlError(f"cannot write {path}: {option} writes a {kind} file; name it {names}")
     return protect
 
 
