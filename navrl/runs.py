@@ -264,7 +264,7 @@ def start_training(store: Store, run: Run, *, resume: bool, steps: int | None = 
         else:
             trainer.load(checkpoint)
         if steps is not None:
-            run = store.update_run(run.id, steps_planned=steps)
+            run = store.replan_run(run.id, steps)
         # Forget what was recorded after the checkpoint (a crash may have flushed metrics past it).
         trainer.run = store.rewind(run.id, 0 if checkpoint is None else checkpoint.step)
     except BaseException:  # an error, or a KeyboardInterrupt before any signal handler is in place

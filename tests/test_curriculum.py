@@ -161,8 +161,7 @@ def test_a_stage_that_cannot_be_trained_is_one_line_and_nothing_is_stored(tmp_pa
     db = str(tmp_path / "runs.db")
     code, out = cli("create", "--config", _config(tmp_path, stages), "--store", db)
     assert code == 1 and needle in out and len(out.strip().splitlines()) == 1, out
-    with open_store(db) as store:
-        assert store.list_runs() == []
+    assert not Path(db).exists()  # checked before any store is opened: none is made
 
 
 def test_episodes_that_end_on_the_promotion_step_are_counted(tmp_path: Path, monkeypatch):

@@ -135,8 +135,7 @@ def test_bad_fixed_imperfections_are_refused_in_one_line(tmp_path: Path):
     ]:
         code, out = cli("train", "--set", setting, "--store", str(tmp_path / "r.db"))
         assert code == 1 and needle in out and len(out.strip().splitlines()) == 1, out
-    with open_store(str(tmp_path / "r.db")) as store:
-        assert store.list_runs() == []
+    assert not (tmp_path / "r.db").exists()  # checked before any store is opened: none is made
 
 
 def test_robustness_evaluates_every_perturbation_and_stores_them(tmp_path: Path, fast: Path):

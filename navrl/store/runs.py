@@ -318,11 +318,20 @@ def update_run(session: Session, ref: RunRef, changes: Mapping[str, Any], *, url
         _check_name_free(session, changes["name"], run_id=row.id)
     for column, value in changes.items():
         setattr(row, column, value)
+    return _run_dc(row)
+
+
+def replan_run(session: Session, ref: RunRef, steps: int, *, url: str) -> Run:
+    """A new plan for a run (`navrl resume --steps`): its planned steps and its stored
+    ``train.steps`` setting, which `runs show` and `compare --where` read (only a run's creation
+    reads it, so nothing trains differently)."""
+    steps = _as_int(steps, "steps_planned", minimum=1)
+    row = run_row(session, ref, url=url, lock=True)
+    _check_owner(row, "change")
+    row.steps_planned = steps
     train = row.config.get("train") if isinstance(row.config, dict) else None
-    if "steps_planned" in changes and isinstance(train, dict) and "steps" in train:
-        # The stored settings follow the plan (`navrl resume --steps`): `runs show` and
-        # `compare --where train.steps=N` read them. Only a run's creation reads train.steps.
-        row.config = {**row.config, "train": {**train, "steps": changes["steps_planned"]}}
+    if isinstance(train, dict) and "steps" in train:
+        row.config = {**row.config, "train": {**train, "steps": steps}}
     return _run_dc(row)
 
 

@@ -249,6 +249,10 @@ class Store:
         )
         return self._write(lambda s: runs.update_run(s, ref, changes, url=self.url))
 
+    def replan_run(self, ref: RunRef, steps: int) -> Run:
+        """Plan ``steps`` steps in all for a run: its planned steps and its ``train.steps``."""
+        return self._write(lambda s: runs.replan_run(s, ref, steps, url=self.url))
+
     def delete_run(self, ref: RunRef) -> Run:
         """Delete a run with its checkpoints, metrics and evaluations; returns what it was."""
         return self._write(lambda s: runs.delete_run(s, ref, url=self.url))
