@@ -313,6 +313,9 @@ def test_config_files_json_folders_and_empty_worlds(tmp_path):
         needle="a JSON file must be named *.json",
     )
     refused("create", "--config", str(tmp_path), "--store", db, needle="is a directory")
+    refused("worlds", "show", str(tmp_path), needle="is a directory; give a world name or a .toml/.json")
+    refused("render", str(tmp_path / "c.json"), "-o", str(tmp_path / "x.png"), needle="is not a recording")
+    assert not (tmp_path / "x.png").exists()
     (tmp_path / "empty.toml").write_text("")
     refused("worlds", "show", str(tmp_path / "empty.toml"), needle="size_m: required, but not given")
     (tmp_path / "far.toml").write_text(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -67,6 +68,11 @@ def render_cmd(
                 raise NavrlError(f"{', '.join(given)}: for a run, not for a recording")
             summary = render_recording(target, output, episodes=episodes, protect=protect)
         else:
+            if Path(target).is_file():  # a file that is there was meant as a recording, not a run
+                raise NavrlError(
+                    f"{target} is not a recording (navrl eval --record writes *.mcap); a run is "
+                    "given by its id or name"
+                )
             from navrl.evaluate import render_checkpoint
 
             with _open_store(store) as st:

@@ -408,6 +408,10 @@ def get_world(name_or_path: str | World) -> World:
         return WORLDS[name_or_path]
     if name_or_path.endswith((".toml", ".json")):
         return load_world_file(name_or_path)
+    if Path(name_or_path).expanduser().is_dir():
+        raise ConfigError(
+            f"world: '{name_or_path}' is a directory; give a world name or a .toml/.json world file"
+        )
     known = ", ".join(WORLDS)
     raise ConfigError(f"world: unknown world '{name_or_path}'; known worlds: {known} (or a .toml/.json file)")
 
