@@ -47,12 +47,10 @@ def export_checkpoint_cmd(
 ) -> None:
     """Write a checkpoint's policy (env observation → command: v m/s and ω rad/s, or the swing-up's
     force N) and a JSON sidecar, parity-checked."""
-    from navrl.export import SUFFIXES, export_checkpoint
+    from navrl.export import OUTPUT_SUFFIXES, export_checkpoint
 
-    # An ONNX file is *.onnx, a torch file *.pt or *.pth (an unknown format: the export says so).
-    suffix = None if fmt not in SUFFIXES else ".onnx" if fmt == "onnx" else (".pt", ".pth")
-    with user_errors():
-        guard_outputs({"-o": output}, store=store, suffix=suffix)
+    with user_errors():  # an unknown format: the export says so
+        guard_outputs({"-o": output}, store=store, suffix=OUTPUT_SUFFIXES.get(fmt))
     with user_errors(), _open_store(store) as st:
         result = export_checkpoint(st, run_ref, which=checkpoint, fmt=fmt, output=output)
     meta = result.sidecar

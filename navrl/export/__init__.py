@@ -67,6 +67,7 @@ from navrl.store.urls import store_files
 __all__ = [
     "FORMATS",
     "ONNX_OPSET",
+    "OUTPUT_SUFFIXES",
     "SUFFIXES",
     "CommandSpec",
     "ContinuousCommandPolicy",
@@ -82,6 +83,8 @@ __all__ = [
 FORMATS = ("onnx", "torchscript", "state-dict")
 SUFFIXES = {"onnx": ".onnx", "torchscript": ".pt", "state-dict": ".state-dict.pt"}
 """The default file name is ``<run name>-<step><suffix>`` in the working directory."""
+OUTPUT_SUFFIXES = {"onnx": (".onnx",), "torchscript": (".pt", ".pth"), "state-dict": (".pt", ".pth")}
+"""The endings an ``-o`` file of each format may have."""
 SIDECAR_FORMAT = "navrl-export"
 SIDECAR_VERSION = 1
 
