@@ -123,6 +123,16 @@ def _translate(exc: SQLAlchemyError, url: str) -> StoreError:
     return StoreError(f"store {where}: {exc}")
 
 
+def _starts_like_sqlite(path) -> bool:
+    """Whether the file's bytes begin as a SQLite file's do (a truncated store still does)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(16)
+    except OSError:
+        return False
+    return bool(head) and b"SQLite format 3\x00".startswith(head)
+
+
 def _open_error(exc: SQLAlchemyError, url: str) -> StoreOpenError:
     reason = first_line(exc.orig if isinstance(exc, DBAPIError) else exc)
     path = sqlite_path(url)
@@ -134,14 +144,8 @@ def _open_error(exc: SQLAlchemyError, url: str) -> StoreOpenError:
         reason, hint = f"directory {path.parent} does not exist", "create it first"
     elif "not a database" in reason or "malformed" in reason:
         size = path.stat().st_size if path.exists() else 0
-        try:  # a truncated store still starts like one; another file does not
-            with open(path, "rb") as f:
-                sqlite_like = size > 0 and b"SQLite format 3\x00".startswith(f.read(16)[:size])
-        except OSError:
-            sqlite_like = False
-        if (
-            0 < size < 100 and sqlite_like
-        ) or "malformed" in reason:  # shorter than a header, or broken inside
+        truncated = 0 < size < 100 and _starts_like_sqlite(path)  # shorter than a SQLite header
+        if truncated or "malformed" in reason:  # or broken inside
             reason = f"{reason} ({path} is damaged: truncated or overwritten, {size:,} bytes)"
             hint = "restore it from a backup"
         else:
