@@ -142,29 +142,29 @@ def train(
 ) -> None:
     """Create a run and train it (or train a run made by `navrl create`). Ctrl-C checkpoints."""
     with user_errors():
-        cfg = None
         if run_ref is not None:
             given = [algo, env, world, steps, seed, name, config, overrides, envs, init_from, init_replay]
             if any(v is not None for v in given):
                 raise NavrlError(
                     "settings apply when a run is created; `navrl train RUN` trains it as created"
                 )
-        else:
-            cfg = _new_config(
-                algo=algo,
-                env=env,
-                world=world,
-                steps=steps,
-                seed=seed,
-                config_file=config,
-                overrides=overrides,
-                envs=envs,
-                init_from=init_from,
-                init_replay=init_replay,
-            )
-        with _open_store(store) if cfg is None else _open_for_new_run(store, cfg) as st:
-            run = st.get_run(run_ref) if cfg is None else _store_new(st, cfg, name)
-            _train_run(st, run, resume=False, as_json=as_json)
+            with _open_store(store) as st:
+                _train_run(st, st.get_run(run_ref), resume=False, as_json=as_json)
+            return
+        cfg = _new_config(
+            algo=algo,
+            env=env,
+            world=world,
+            steps=steps,
+            seed=seed,
+            config_file=config,
+            overrides=overrides,
+            envs=envs,
+            init_from=init_from,
+            init_replay=init_replay,
+        )
+        with _open_for_new_run(store, cfg) as st:
+            _train_run(st, _store_new(st, cfg, name), resume=False, as_json=as_json)
 
 
 @app.command()
