@@ -144,6 +144,18 @@ def test_continuing_a_sweep_that_does_not_exist_or_redefining_one_is_refused(tmp
     assert code == 1 and "no sweep 'ghost'" in out
 
 
+def test_show_and_list_refuse_the_options_that_define_or_run_a_sweep(tmp_path):
+    db = str(tmp_path / "s.db")
+    Store.open(db).close()
+    code, out = cli("sweep", "list", "--set", "dqn.lr=1e-3", "--seeds", "1-3", "--store", db)
+    assert code == 1 and out.count("\n") == 1
+    assert out.strip().endswith("navrl sweep list only reads the store; it takes no --set, --seeds")
+    code, out = cli("sweep", "show", "ghost", "--workers", "2", "--store", db)
+    assert code == 1 and "it takes no --workers" in out and out.count("\n") == 1
+    code, out = cli("sweep", "list", "--store", db)
+    assert code == 0
+
+
 # -- on a real local Ray --------------------------------------------------------------------
 
 

@@ -98,25 +98,42 @@ def sweep(
     store: StoreOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
-    if name == "show":
-        _show(shown, store, as_json)
-        return
-    if name == "list":
-        _list(shown, store, as_json)
+    from navrl import sweep as sweeps
+
+    space = {  # the options that define a sweep's space, by whether each was given
+        "--set": sets,
+        "--variant": variants,
+        "--seeds": seeds != "1",
+        "--grid": grid,
+        "--samples": samples is not None,
+        "--search": search,
+        "--search-seed": search_seed != 0,
+        "--algo": algo,
+        "--world": world,
+        "--steps": steps is not None,
+        "--config": config,
+        "--metric": metric != sweeps.DEFAULT_METRIC,
+        "--test-episodes": test_episodes,
+    }
+    defining = any(bool(given) for given in space.values())
+    if name in ("show", "list"):
+        running = {
+            "--workers": workers,
+            "--cpus-per-trial": cpus_per_trial != 1,
+            "--address": address,
+            "--retry-failed": retry_failed,
+        }
+        ignored = [flag for flag, given in {**space, **running}.items() if given]
+        if ignored:
+            with user_errors():
+                raise NavrlError(f"navrl sweep {name} only reads the store; it takes no {', '.join(ignored)}")
+        (_show if name == "show" else _list)(shown, store, as_json)
         return
     if shown is not None:
         with user_errors():
             raise NavrlError(
                 f"navrl sweep {name} takes no second argument ({shown!r}); see navrl sweep --help"
             )
-    from navrl import sweep as sweeps
-
-    defining = (
-        any(v for v in (sets, variants, samples, search, algo, world, steps, config, grid, test_episodes))
-        or seeds != "1"
-        or metric != sweeps.DEFAULT_METRIC
-        or search_seed != 0
-    )
     with user_errors():
         sweeps.check_ray(address)  # before the store is opened (or created): a dead address leaves nothing
     try:
