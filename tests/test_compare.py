@@ -7,7 +7,10 @@ evaluation, so every figure the comparison prints is known in advance.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -377,3 +380,45 @@ def test_read_only_commands_create_no_store(tmp_path: Path, monkeypatch) -> None
         code, out = cli(*args)
         assert code == 1 and "no store at" in out and "navrl train" in out, (args, out)
     assert list(tmp_path.iterdir()) == []
+
+
+@contextlib.contextmanager
+def read_only_view(folder: Path, view: Path):
+    """``view``: ``folder`` where this process may not write — a read-only bind mount (root
+    writes through permissions), else the folder itself made read-only."""
+    if os.geteuid() != 0:
+        folder.chmod(0o555)
+        try:
+            yield folder
+        finally:
+            folder.chmod(0o755)
+        return
+    view.mkdir()
+    mount = ["mount", "--bind", "-o", "ro", str(folder), str(view)]
+    mounted = subprocess.run(mount, capture_output=True, text=True)
+    if mounted.returncode != 0:
+        pytest.skip(f"root here cannot bind-mount a folder read-only: {mounted.stderr.strip()}")
+    try:
+        yield view
+    finally:
+        subprocess.run(["umount", str(view)], check=True)
+
+
+def test_a_store_in_a_folder_this_user_cannot_write_is_read_and_never_written(tmp_path: Path) -> None:
+    folder = tmp_path / "results"
+    folder.mkdir()
+    made = str(folder / "s.db")
+    code, _ = cli("create", "--algo", "dqn", "--steps", "100", "--name", "kept", "--store", made)
+    assert code == 0 and sorted(p.name for p in folder.iterdir()) == ["s.db"]  # closed: no -wal, -shm
+    with read_only_view(folder, tmp_path / "view") as view:
+        db = str(view / "s.db")
+        code, out = cli("runs", "list", "--json", "--store", db)
+        assert code == 0 and [r["name"] for r in json.loads(out)] == ["kept"], out
+        code, out = cli("runs", "delete", "kept", "--yes", "--store", db)
+        assert code == 1 and "is read-only here" in out and "nothing was written" in out, out
+        assert out.count("\n") == 1
+        code, out = cli("train", "--algo", "dqn", "--steps", "100", "--store", db)
+        assert code == 1 and "is read-only here" in out, out
+    assert sorted(p.name for p in folder.iterdir()) == ["s.db"]
+    with Store.open(str(folder / "s.db")) as store:
+        assert [r.name for r in store.list_runs()] == ["kept"]

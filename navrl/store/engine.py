@@ -12,7 +12,7 @@ from sqlalchemy.exc import ArgumentError, DBAPIError, IntegrityError, NoSuchModu
 
 from navrl.errors import first_line
 from navrl.store.errors import StoreBusyError, StoreConflictError, StoreError, StoreOpenError
-from navrl.store.urls import STORE_ENV, display_url, is_sqlite, sqlite_path
+from navrl.store.urls import STORE_ENV, display_url, is_sqlite, read_only_url, sqlite_path
 
 #: Connection execution option that marks a write transaction (BEGIN IMMEDIATE on SQLite).
 _WRITE = "navrl_write"
@@ -70,7 +70,11 @@ def _create_engine(url: str, *, busy_timeout_s: float, foreign_keys: bool = True
     try:
         # A server's pooled connections may have been dropped (a restart, an idle timeout): test
         # each before use and replace a dead one, instead of failing the next write with it.
-        engine = sa.create_engine(url) if is_sqlite(url) else sa.create_engine(url, pool_pre_ping=True)
+        # A store file in a folder this process cannot write is read as it is (read_only_url).
+        if is_sqlite(url):
+            engine = sa.create_engine(read_only_url(url))
+        else:
+            engine = sa.create_engine(url, pool_pre_ping=True)
     except NoSuchModuleError:
         raise StoreOpenError(
             f"cannot open store {where}: unknown database kind '{make_url(url).drivername}'; "
@@ -111,6 +115,11 @@ def _translate(exc: SQLAlchemyError, url: str) -> StoreError:
         reason = first_line(exc.orig) or type(exc.orig).__name__
         if _is_transient(exc):
             return StoreBusyError(f"store {where} is locked by another process ({reason})")
+        if "readonly database" in reason:
+            return StoreError(
+                f"store {where} is read-only here ({reason}); nothing was written: this command "
+                "writes to the store, so give one this user may write (a copy in a writable folder)"
+            )
         if isinstance(exc, IntegrityError):
             return StoreConflictError(
                 f"store {where} refused a write ({reason}); nothing was written: another process may "

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from urllib.parse import unquote, urlparse
+from urllib.parse import quote, unquote, urlparse
 
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import ArgumentError
@@ -86,3 +86,23 @@ def store_files(url: str) -> list[Path]:
     if db is None:
         return []
     return [db, *(db.with_name(db.name + suffix) for suffix in SQLITE_COMPANIONS)]
+
+
+def read_only_url(url: str) -> str:
+    """``url``, or for a store file that nobody has open in a folder this process may not
+    write (a read-only mount, another user's results) a URL that reads it as it is.
+
+    SQLite reads a WAL store through its ``-shm`` index, made beside the file by the first
+    process to open it, and a writer keeps its ``-wal`` and ``-shm`` there (through them
+    SQLite reads even where it could not make them: such a URL is kept). Without them
+    nobody has the store open, and it is opened ``immutable``: no index, no locks, no
+    writes ("attempt to write a readonly database"); a writer would need the folder's write
+    permission to start. Other URLs are kept as they are."""
+    path = sqlite_path(url)
+    if path is None or make_url(url).query or str(make_url(url).database).startswith("file:"):
+        return url
+    if not path.is_file() or os.access(path.parent, os.W_OK):
+        return url
+    if any(path.with_name(path.name + suffix).exists() for suffix in ("-wal", "-shm")):
+        return url
+    return f"sqlite:///file:{quote(str(path.resolve()))}?immutable=1&uri=true"
