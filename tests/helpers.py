@@ -6,10 +6,14 @@ Fixtures built on these are in ``conftest.py``; import the plain helpers from he
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import contextlib
+import os
+import subprocess
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from navrl.cli import app
@@ -162,3 +166,53 @@ def assert_sim_continues_exactly(cfg, n: int = 3, steps: int = 80) -> None:
     finally:
         a.close()
         b.close()
+
+
+# -- folders this process cannot write, disks that are full ----------------------------------
+
+
+def _mount(*args: str) -> None:
+    """``mount ARGS``, or skip the test where this machine lets nobody mount (not root, or a
+    container without the capability)."""
+    mounted = subprocess.run(["mount", *args], capture_output=True, text=True)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount here ({mounted.stderr.strip()}): the test needs root")
+
+
+@contextlib.contextmanager
+def read_only_view(folder: Path, view: Path) -> Iterator[Path]:
+    """``folder`` where this process may not write: a read-only bind mount at ``view`` (root
+    writes through permissions), else the folder itself made read-only."""
+    if os.geteuid() != 0:
+        folder.chmod(0o555)
+        try:
+            yield folder
+        finally:
+            folder.chmod(0o755)
+        return
+    view.mkdir()
+    _mount("--bind", "-o", "ro", str(folder), str(view))
+    try:
+        yield view
+    finally:
+        subprocess.run(["umount", str(view)], check=True)
+
+
+@contextlib.contextmanager
+def full_disk(folder: Path, *, free_bytes: int = 0) -> Iterator[Path]:
+    """``folder``: a small RAM disk mounted there (root only) and filled up but for about
+    ``free_bytes``; unmounted afterwards."""
+    folder.mkdir()
+    _mount("-t", "tmpfs", "-o", "size=1m", "tmpfs", str(folder))
+    try:
+        with open(folder / "filler", "wb") as filler:
+            chunk = b"\0" * 4096
+            try:
+                while os.statvfs(folder).f_bavail * os.statvfs(folder).f_frsize > free_bytes:
+                    filler.write(chunk)
+                    filler.flush()
+            except OSError:
+                pass  # full
+        yield folder
+    finally:
+        subprocess.run(["umount", str(folder)], check=True)

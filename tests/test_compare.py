@@ -7,10 +7,7 @@ evaluation, so every figure the comparison prints is known in advance.
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +20,7 @@ from navrl.evaluate import EvalResult, eval_seed, validation_seed
 from navrl.pictures import plot_comparison as plot
 from navrl.stats import iqm
 from navrl.store import EpisodeResult, Store
-from tests.helpers import cli
+from tests.helpers import cli, read_only_view
 
 EVAL_STEPS = (10_000, 20_000, 30_000)
 
@@ -380,28 +377,6 @@ def test_read_only_commands_create_no_store(tmp_path: Path, monkeypatch) -> None
         code, out = cli(*args)
         assert code == 1 and "no store at" in out and "navrl train" in out, (args, out)
     assert list(tmp_path.iterdir()) == []
-
-
-@contextlib.contextmanager
-def read_only_view(folder: Path, view: Path):
-    """``view``: ``folder`` where this process may not write — a read-only bind mount (root
-    writes through permissions), else the folder itself made read-only."""
-    if os.geteuid() != 0:
-        folder.chmod(0o555)
-        try:
-            yield folder
-        finally:
-            folder.chmod(0o755)
-        return
-    view.mkdir()
-    mount = ["mount", "--bind", "-o", "ro", str(folder), str(view)]
-    mounted = subprocess.run(mount, capture_output=True, text=True)
-    if mounted.returncode != 0:
-        pytest.skip(f"root here cannot bind-mount a folder read-only: {mounted.stderr.strip()}")
-    try:
-        yield view
-    finally:
-        subprocess.run(["umount", str(view)], check=True)
 
 
 def test_a_store_in_a_folder_this_user_cannot_write_is_read_and_never_written(tmp_path: Path) -> None:

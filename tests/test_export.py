@@ -22,7 +22,7 @@ from navrl.export import Parity, policy_from_state_dict
 from navrl.sim.env import NavSim
 from navrl.sim.swingup import VecSwingUpEnv
 from navrl.store import Store
-from tests.helpers import TINY, cli, stored_run
+from tests.helpers import TINY, cli, full_disk, stored_run
 
 # torch 2.13 deprecates torch.jit (it still works); the TorchScript format uses it.
 pytestmark = pytest.mark.filterwarnings("ignore:`torch\\.jit:DeprecationWarning")
@@ -439,6 +439,17 @@ def test_a_failing_write_leaves_no_file(db: str, tmp_path: Path, monkeypatch: py
     )
     assert_one_line_failure(code, out, "cannot write", "No space left on device")
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("fmt", "name"), [("torchscript", "a.pt"), ("state-dict", "a.pt"), ("onnx", "a.onnx")]
+)
+def test_a_full_disk_is_one_line_and_leaves_nothing(db: str, tmp_path: Path, fmt: str, name: str) -> None:
+    """Onto a real full disk (torch's own file writer aborted the process there, or raised)."""
+    with full_disk(tmp_path / "disk") as disk:
+        code, out = cli("export", "checkpoint", "dq", "--format", fmt, "-o", str(disk / name), "--store", db)
+        assert_one_line_failure(code, out, "cannot write", "No space left on device")
+        assert sorted(p.name for p in disk.iterdir()) == ["filler"]
 
 
 def test_missing_onnx_packages_name_the_extra(

@@ -17,7 +17,7 @@ from navrl.evaluate import eval_seed, evaluate_policy
 from navrl.pictures import OUTCOME_COLORS
 from navrl.recording import EPISODE_GAP_S, EpisodeTrace, TraceCollector
 from navrl.store import Store
-from tests.helpers import FAST, cli, stored_run
+from tests.helpers import FAST, cli, full_disk, stored_run
 
 SWINGUP_TOPICS = {
     "/scene": "foxglove.SceneUpdate",
@@ -383,6 +383,21 @@ def test_a_failure_after_the_episodes_leaves_no_file_and_no_evaluation(
         monkeypatch.undo()
         assert len(st.list_evaluations("dqn")) == before
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_recording_onto_a_full_disk_is_one_line_and_leaves_nothing(
+    runs: dict[str, str], tmp_path: Path
+) -> None:
+    with Store.open(runs["db"]) as st:
+        before = len(st.list_evaluations("dqn"))
+    with full_disk(tmp_path / "disk") as disk:
+        code, out = cli(
+            "eval", "dqn", "--episodes", "2", "--record", str(disk / "ep.mcap"), "--store", runs["db"]
+        )
+        assert code == 1 and "No space left on device" in out and len(out.strip().splitlines()) == 1, out
+        assert sorted(p.name for p in disk.iterdir()) == ["filler"]
+    with Store.open(runs["db"]) as st:
+        assert len(st.list_evaluations("dqn")) == before
 
 
 # -- outputs that must not be written ----------------------------------------------------------

@@ -45,7 +45,7 @@ from navrl import __version__
 from navrl.checkpoints import load_policy, policy_checkpoint, run_config
 from navrl.config import RunConfig
 from navrl.errors import NavrlError
-from navrl.export.formats import ONNX_OPSET, load_exported, write_onnx, write_torchscript
+from navrl.export.formats import ONNX_OPSET, load_exported, write_onnx, write_torch, write_torchscript
 from navrl.export.heads import (
     INPUT_NAME,
     ContinuousCommandPolicy,
@@ -169,7 +169,7 @@ def write_exported(module: nn.Module, fmt: str, cfg: RunConfig, spec: CommandSpe
     elif fmt == "torchscript":
         write_torchscript(module, spec.obs_size, cfg.algo, path)
     else:
-        torch.save(state_dict_payload(module, cfg, spec), path)
+        write_torch(lambda f: torch.save(state_dict_payload(module, cfg, spec), f), path)
 
 
 def describe_export(

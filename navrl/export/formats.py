@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import io
 import logging
 import warnings
 from collections.abc import Callable, Iterator
@@ -63,7 +64,16 @@ def write_torchscript(module: nn.Module, obs_size: int, algo: str, path: Path) -
     """A traced module (the graph has no data-dependent control flow, so tracing is exact)."""
     with _quiet_exporter():
         traced = torch.jit.trace(module, (_example_obs(obs_size),))
-        torch.jit.save(traced, str(path))
+        write_torch(lambda f: torch.jit.save(traced, f), path)
+
+
+def write_torch(save: Callable[[io.BytesIO], None], path: Path) -> None:
+    """``save`` (torch.save or torch.jit.save into the file it is given) into memory, then to
+    ``path`` with one write: torch's own file writer aborts the process (C++ ``terminate``)
+    or raises a RuntimeError where the disk fills, a plain write raises OSError."""
+    buffer = io.BytesIO()
+    save(buffer)
+    path.write_bytes(buffer.getvalue())
 
 
 def _torch_runner(

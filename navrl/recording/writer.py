@@ -241,8 +241,11 @@ class McapFile:
 
     def discard(self) -> None:
         """Remove the temporary file; ``path`` stays as it was."""
-        if not self._stream.closed:
-            self._stream.close()
+        try:
+            if not self._stream.closed:
+                self._stream.close()  # flushes what is buffered: fails again on a full disk
+        except OSError:
+            pass  # the file goes anyway
         self._output.discard()
 
     def finish(self) -> None:
