@@ -369,9 +369,15 @@ def _check_keys_once(fixed: Sequence[str], axes: Sequence[Axis], variants: Seque
 # -- creating a sweep -----------------------------------------------------------------------
 
 
-def trial_name(sweep: str, point: Mapping[str, Any], index: int, seed: int) -> str:
+def trial_name(sweep: str, point: Mapping[str, Any], index: int, seed: int, *, axes: bool = False) -> str:
+    """``SWEEP-LABEL-sSEED`` for a variant, ``SWEEP-pINDEX-sSEED`` for a point of axes, and
+    ``SWEEP-LABEL-pINDEX-sSEED`` where a sweep's variants and ``axes`` multiply (a label
+    alone would name several points)."""
     label = point.get("variant")
-    return f"{sweep}-{label if label else f'p{index}'}-s{seed}"
+    parts = [label] if label else []
+    if axes or not label:
+        parts.append(f"p{index}")
+    return "-".join([sweep, *parts, f"s{seed}"])
 
 
 def _trial_runs(store: Store, name: str, spec: SweepSpec, points: Sequence[tuple[int, Mapping[str, Any]]]):
@@ -393,9 +399,25 @@ def _trial_runs(store: Store, name: str, spec: SweepSpec, points: Sequence[tuple
             except NavrlError as exc:
                 described = ", ".join(f"{k}={_show(v)}" for k, v in point.items()) or "the base settings"
                 raise NavrlError(f"sweep {name}, point {described}: {exc}") from None
-            run = {**run_columns(cfg), "name": trial_name(name, point, index, seed), "tags": (name,)}
+            run = {
+                **run_columns(cfg),
+                "name": trial_name(name, point, index, seed, axes=bool(spec.axes)),
+                "tags": (name,),
+            }
             trials.append((index, seed, dict(point), run))
     return trials
+
+
+def check_sweep(name: str, spec: SweepSpec) -> None:
+    """Refuse (NavrlError) a sweep name or a trial's settings that :func:`create_sweep` would
+    refuse, without a store: what can be checked before one is opened, or made."""
+    _check_name(name)
+    if spec.search == "optuna":
+        _require_optuna()
+        points = list(_optuna_examples(spec))
+    else:
+        points = spec.grid_points() if spec.search == "grid" else spec.random_points()
+    _trial_runs(None, name, spec, list(enumerate(points)))
 
 
 def create_sweep(
@@ -405,11 +427,7 @@ def create_sweep(
     an optuna search's points are asked as the sweep runs). Refused, with nothing stored, when
     a trial's config is refused, a trial's run name is taken, or the name is a command's; and
     when ``before_storing`` (joining the Ray cluster, say) raises."""
-    from navrl.store.sweeps import check_sweep_name
-
-    check_sweep_name(name)
-    if name in RESERVED_NAMES:
-        raise NavrlError(f"'{name}' is a command of navrl sweep; name the sweep otherwise")
+    _check_name(name)
     if spec.search == "optuna":
         _require_optuna()
         # Check the base settings now: an optuna sweep's first points are asked only once it runs.
@@ -427,6 +445,14 @@ def create_sweep(
     if before_storing is not None:
         before_storing()
     return store.create_sweep(name, spec.to_dict(), trials)
+
+
+def _check_name(name: str) -> None:
+    from navrl.store.sweeps import check_sweep_name
+
+    check_sweep_name(name)
+    if name in RESERVED_NAMES:
+        raise NavrlError(f"'{name}' is a command of navrl sweep; name the sweep otherwise")
 
 
 def _require_optuna() -> None:

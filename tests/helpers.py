@@ -179,6 +179,11 @@ def _mount(*args: str) -> None:
         pytest.skip(f"cannot mount here ({mounted.stderr.strip()}): the test needs root")
 
 
+def _unmount(folder: Path) -> None:
+    """Unmount ``folder`` now, even while a failing test still holds a file open there (lazy)."""
+    subprocess.run(["umount", "--lazy", str(folder)], check=True)
+
+
 @contextlib.contextmanager
 def read_only_view(folder: Path, view: Path) -> Iterator[Path]:
     """``folder`` where this process may not write: a read-only bind mount at ``view`` (root
@@ -195,7 +200,7 @@ def read_only_view(folder: Path, view: Path) -> Iterator[Path]:
     try:
         yield view
     finally:
-        subprocess.run(["umount", str(view)], check=True)
+        _unmount(view)
 
 
 @contextlib.contextmanager
@@ -215,4 +220,4 @@ def full_disk(folder: Path, *, free_bytes: int = 0) -> Iterator[Path]:
                 pass  # full
         yield folder
     finally:
-        subprocess.run(["umount", str(folder)], check=True)
+        _unmount(folder)

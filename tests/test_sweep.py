@@ -80,6 +80,17 @@ def test_a_grid_is_the_product_of_variants_and_axes_and_random_points_are_seeded
     assert all(1e-4 <= p["dqn.lr"] <= 1e-2 for p in drawn.random_points())
 
 
+def test_every_trial_has_its_own_name_where_variants_and_axes_multiply(tmp_path):
+    from navrl.sweep import create_sweep
+
+    spec = build_spec(sets=["dqn.double=false,true"], variants=["a: dqn.dueling=false", "b:"], seeds="1-2")
+    alone = build_spec(variants=["a: dqn.dueling=false", "b:"], seeds="1")
+    with Store.open(str(tmp_path / "s.db")) as st:
+        names = [t.run.name for t in create_sweep(st, "mix", spec).trials]
+        assert len(names) == len(set(names)) == 8 and "mix-a-p0-s1" in names and "mix-b-p3-s2" in names
+        assert sorted(t.run.name for t in create_sweep(st, "v", alone).trials) == ["v-a-s1", "v-b-s1"]
+
+
 @pytest.mark.parametrize(
     ("options", "message"),
     [
@@ -142,6 +153,17 @@ def test_continuing_a_sweep_that_does_not_exist_or_redefining_one_is_refused(tmp
     assert code == 1 and "name the sweep" in out
     code, out = cli("sweep", "show", "ghost", "--store", db)
     assert code == 1 and "no sweep 'ghost'" in out
+
+
+def test_a_refused_new_sweep_makes_no_store(tmp_path):
+    db = tmp_path / "new.db"
+    code, out = cli("sweep", "nw", "--set", "dqn.lrr=1,2", "--store", str(db))
+    assert code == 1 and "unknown setting 'dqn.lrr'" in out and out.count("\n") == 1
+    code, out = cli(
+        "sweep", "list", "--set", "dqn.lr=1,2", "--seeds", "1-2", "--variant", "a:", "--store", str(db)
+    )
+    assert code == 1 and "takes no --set, --variant, --seeds" in out
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_show_and_list_refuse_the_options_that_define_or_run_a_sweep(tmp_path):

@@ -134,12 +134,30 @@ def sweep(
             raise NavrlError(
                 f"navrl sweep {name} takes no second argument ({shown!r}); see navrl sweep --help"
             )
+    spec = None
     with user_errors():
-        sweeps.check_ray(address)  # before the store is opened (or created): a dead address leaves nothing
+        if grid and (search not in (None, "grid") or samples is not None):
+            raise NavrlError("--grid tries every point; leave out --samples and --search")
+        if defining:  # the space and every trial's settings checked before a store is opened or made
+            spec = sweeps.build_spec(
+                sets=sets or (),
+                variants=variants or (),
+                seeds=seeds,
+                search=search,
+                samples=samples,
+                search_seed=search_seed,
+                algo=algo,
+                world=world,
+                steps=steps,
+                config_file=None if config is None else str(config),
+                metric=metric,
+                test_episodes=test_episodes,
+                cpus_per_trial=cpus_per_trial,
+            )
+            sweeps.check_sweep(name, spec)
+        sweeps.check_ray(address)  # a dead address leaves nothing either
     try:
         with user_errors(), _open_store(store, create=defining) as st:
-            if grid and (search not in (None, "grid") or samples is not None):
-                raise NavrlError("--grid tries every point; leave out --samples and --search")
             count = workers or max(1, len(sweeps.local_cores()) // cpus_per_trial)
             existing = {s.name for s in st.list_sweeps()}
             if name in existing:
@@ -148,35 +166,23 @@ def sweep(
                         f"sweep {name!r} exists; `navrl sweep {name}` alone continues it (its space is "
                         "stored), or give a new name for another space"
                     )
-            elif not defining:
+            elif spec is None:
                 raise NavrlError(
                     f"no sweep {name!r} in the store; create it with settings to sweep: "
                     f"navrl sweep {name} --set key=v1,v2 [--seeds 1-5]"
                 )
             else:
-                spec = sweeps.build_spec(
-                    sets=sets or (),
-                    variants=variants or (),
-                    seeds=seeds,
-                    search=search,
-                    samples=samples,
-                    search_seed=search_seed,
-                    algo=algo,
-                    world=world,
-                    steps=steps,
-                    config_file=None if config is None else str(config),
-                    metric=metric,
-                    test_episodes=test_episodes,
-                    cpus_per_trial=cpus_per_trial,
-                )
                 # Ray joined before the sweep is stored: an address that does not answer leaves nothing.
                 created = sweeps.create_sweep(
                     st, name, spec, before_storing=lambda: sweeps.start_ray(address, count, cpus_per_trial)
                 )
                 if not as_json:
+                    trials = f"{len(created.trials)} trials stored"
+                    if spec.search == "optuna":
+                        trials = f"its trials are stored as optuna asks for them, {spec.samples} in all"
                     console.print(
                         f"sweep [bold]{escape(name)}[/]: {spec.n_points} points × {len(spec.seeds)} seeds "
-                        f"({spec.search}); {len(created.trials)} trials stored",
+                        f"({spec.search}); {trials}",
                         highlight=False,
                     )
             outcome = _run(st, name, count, cpus_per_trial, address, retry_failed, as_json)
