@@ -156,7 +156,9 @@ RunArg = Annotated[str, typer.Argument(metavar="RUN", help="Run id or name.", sh
 AlgoOpt = Annotated[
     str | None,
     typer.Option(
-        "--algo", help="dqn (discrete actions) or td3 (continuous); on swingup also ilqr or qlearning."
+        "--algo",
+        help="dqn (discrete actions) or td3 (continuous); the controllers dwa or gap (nav), ilqr or "
+        "qlearning (swingup).",
     ),
 ]
 EnvOpt = Annotated[

@@ -30,7 +30,8 @@ def compare(
         list[str] | None,
         typer.Option(
             "--where",
-            help="Keep runs where key=value or key!=value (a setting, or status, world, seed, name, tag).",
+            help="Keep runs where key=value or key!=value "
+            "(a setting, or status, world, seed, name, tag, sweep).",
         ),
     ] = None,
     group_by: Annotated[
