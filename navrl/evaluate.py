@@ -23,10 +23,11 @@ import numpy as np
 from gymnasium.utils import seeding
 
 from navrl.config import OUTCOMES, RandomizeConfig, SimConfig
+from navrl.errors import NavrlError
 from navrl.sim.env import NavSim
 from navrl.sim.tasks import TaskConfig, action_space, make_sim
 from navrl.sim.worlds import get_world
-from navrl.store import EpisodeResult
+from navrl.store import EpisodeResult, StoreError
 
 if TYPE_CHECKING:
     from navrl.checkpoints import Learner
@@ -549,8 +550,23 @@ def evaluate_checkpoint(
         timing = getattr(loaded.learner, "policy_metrics", None)
         if timing is not None:
             result = dataclasses.replace(result, policy_metrics=timing())
-        store_result(store, checkpoint, result)
+        try:
+            store_result(store, checkpoint, result)
+        except StoreError as exc:  # a disk that filled during the episodes: show them anyway
+            kept = "" if record is None else f", nor is the recording {record}"
+            raise UnstoredEvaluation(
+                f"this evaluation is not stored{kept}: {exc}", result, checkpoint
+            ) from None
     return result, checkpoint
+
+
+class UnstoredEvaluation(NavrlError):
+    """The episodes ran but the store refused their evaluation (its disk filled up, say): the
+    result comes with the error, to be shown before it."""
+
+    def __init__(self, message: str, result: EvalResult, checkpoint: Any):
+        super().__init__(message)
+        self.result, self.checkpoint = result, checkpoint
 
 
 def store_result(store, checkpoint, result: EvalResult, conditions: dict[str, Any] | None = None) -> None:

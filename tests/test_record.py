@@ -385,6 +385,33 @@ def test_a_failure_after_the_episodes_leaves_no_file_and_no_evaluation(
     assert list(tmp_path.iterdir()) == []
 
 
+def test_an_evaluation_the_store_refuses_is_shown_then_refused_in_one_line(
+    runs: dict[str, str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from navrl.store import StoreFullError
+
+    def full(*args: Any, **kwargs: Any) -> None:
+        raise StoreFullError("store x: the disk that holds it is full")
+
+    with Store.open(runs["db"]) as st:
+        before = len(st.list_evaluations("dqn"))
+    monkeypatch.setattr(Store, "add_evaluation", full)
+    code, out = cli("eval", "dqn", "--episodes", "2", "--json", "--store", runs["db"])
+    assert code == 1 and out.strip().splitlines()[-1].startswith(
+        "error: this evaluation is not stored: store x"
+    )
+    shown = json.loads(out[: out.rindex("error:")])
+    assert shown["episodes"] == 2 and 0.0 <= shown["success_rate"] <= 1.0
+    code, out = cli(
+        "eval", "dqn", "--episodes", "2", "--record", str(tmp_path / "ep.mcap"), "--store", runs["db"]
+    )
+    assert code == 1 and "success rate" in out and f"nor is the recording {tmp_path / 'ep.mcap'}" in out
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.undo()
+    with Store.open(runs["db"]) as st:
+        assert len(st.list_evaluations("dqn")) == before
+
+
 def test_a_recording_onto_a_full_disk_is_one_line_and_leaves_nothing(
     runs: dict[str, str], tmp_path: Path
 ) -> None:

@@ -61,7 +61,7 @@ def eval_cmd(
     as_json: JsonOpt = False,
 ) -> None:
     """Measure a checkpoint on fixed episodes: success / collision / timeout with 95% CIs, return, SPL."""
-    from navrl.evaluate import evaluate_checkpoint
+    from navrl.evaluate import UnstoredEvaluation, evaluate_checkpoint
 
     if robustness:
         _robustness(run_ref, checkpoint, world, episodes, seed, stochastic, record, store, as_json)
@@ -69,16 +69,24 @@ def eval_cmd(
     with user_errors():
         guard_outputs({"--record": record}, inputs=(world,), store=store, suffix=".mcap")
     with user_errors(), _open_store(store) as st:
-        result, ckpt = evaluate_checkpoint(
-            st,
-            run_ref,
-            which=checkpoint,
-            world=world,
-            episodes=episodes,
-            seed=seed,
-            stochastic=stochastic,
-            record=record,
-        )
+        try:
+            result, ckpt = evaluate_checkpoint(
+                st,
+                run_ref,
+                which=checkpoint,
+                world=world,
+                episodes=episodes,
+                seed=seed,
+                stochastic=stochastic,
+                record=record,
+            )
+        except UnstoredEvaluation as exc:
+            _print_result(exc.result, exc.checkpoint, None, as_json)
+            raise
+    _print_result(result, ckpt, record, as_json)
+
+
+def _print_result(result, ckpt, record, as_json: bool) -> None:
     ev = result.to_dict()
     recorded = None if record is None else {"path": str(Path(record)), "bytes": Path(record).stat().st_size}
     if as_json:
