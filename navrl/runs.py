@@ -17,9 +17,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from navrl.errors import NavrlError
-from navrl.store import Run, RunOwnedError, Store, resolve_store_url
+from navrl.store import Run, RunOwnedError, Store, StoreFullError, resolve_store_url
 from navrl.store.lease import owned_elsewhere
-from navrl.store.urls import is_sqlite, sqlite_path
+from navrl.store.urls import is_sqlite, sqlite_path, store_files
 from navrl.store.values import MAX_INT
 
 if TYPE_CHECKING:  # the training modules import torch: only the functions that train load them
@@ -42,7 +42,30 @@ def open_store(url: str | None, *, create: bool = False) -> Store:
         raise NavrlError(
             f"no store at {path}: `navrl train` creates one (or name another: --store, $NAVRL_STORE)"
         )
-    return Store.open(resolved)
+    made = create and path is not None and not path.exists()
+    try:
+        # An empty SQLite file is made a store only by a command that makes stores; a database
+        # on a server gets its schema on first use.
+        return Store.open(resolved, create=create or path is None)
+    except BaseException:
+        if made:
+            _remove_unmade(resolved)
+        raise
+
+
+def _remove_unmade(url: str) -> None:
+    """Remove what a store creation that failed (a full disk) left: a file too small to hold
+    a schema, and its companions."""
+    files = store_files(url)
+    with suppress(OSError):
+        if files[0].stat().st_size <= _UNMADE_BYTES:
+            for file in files:
+                file.unlink(missing_ok=True)
+
+
+_UNMADE_BYTES = 8192
+"""A new store's file holds its schema in about 86 KB; a creation that failed leaves at most
+a page or two."""
 
 
 def create_run(store: Store, *, name: str | None = None, **settings: Any) -> Run:
@@ -276,11 +299,32 @@ def start_training(store: Store, run: Run, *, resume: bool, steps: int | None = 
     return trainer
 
 
+def _stopped_by_a_full_disk(trainer: Trainer, exc: StoreFullError) -> NavrlError:
+    """A full disk is no fault of the run: mark it `interrupted` with a note (where the disk
+    leaves room for that) and say how it goes on."""
+    run, step, store = trainer.run, trainer.loop.step, trainer.store
+    note = f"stopped at step {step:,}: the store's disk was full"
+    with suppress(NavrlError):
+        store.update_run(run.id, notes=f"{run.notes}\n{note}" if run.notes else note)
+    with suppress(NavrlError):
+        store.update_status(run.id, "interrupted")
+    latest = None
+    with suppress(NavrlError):
+        latest = store.latest_checkpoint(run.id)
+    kept = "no checkpoint was saved" if latest is None else f"its last checkpoint is at step {latest.step:,}"
+    return NavrlError(
+        f"{exc}. Run {run.id} ({run.name}) stopped at step {step:,}; {kept}: once there is room, "
+        f"`navrl resume {run.id}` continues from it"
+    )
+
+
 def train(trainer: Trainer, stop: StopFlag | None = None) -> TrainResult:
     """Run ``trainer`` to its planned steps (or until ``stop``); closes it. Any error marks the
     run `failed` — unless another process took the run over, which is then not ours to mark."""
     try:
         return trainer.train(stop)
+    except StoreFullError as exc:
+        raise _stopped_by_a_full_disk(trainer, exc) from None
     except BaseException as exc:
         if not isinstance(exc, RunOwnedError):
             with suppress(NavrlError):  # already marked (a diverged run), or the store is unwritable

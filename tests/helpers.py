@@ -204,20 +204,36 @@ def read_only_view(folder: Path, view: Path) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
-def full_disk(folder: Path, *, free_bytes: int = 0) -> Iterator[Path]:
-    """``folder``: a small RAM disk mounted there (root only) and filled up but for about
-    ``free_bytes``; unmounted afterwards."""
+def ram_disk(folder: Path, *, size: str = "1m") -> Iterator[Path]:
+    """``folder``: a RAM disk of ``size`` mounted there (root only), unmounted afterwards."""
     folder.mkdir()
-    _mount("-t", "tmpfs", "-o", "size=1m", "tmpfs", str(folder))
+    _mount("-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder))
     try:
-        with open(folder / "filler", "wb") as filler:
-            chunk = b"\0" * 4096
-            try:
-                while os.statvfs(folder).f_bavail * os.statvfs(folder).f_frsize > free_bytes:
-                    filler.write(chunk)
-                    filler.flush()
-            except OSError:
-                pass  # full
         yield folder
     finally:
         _unmount(folder)
+
+
+def resize(disk: Path, size: str) -> None:
+    """Give the RAM disk at ``disk`` another size (what it holds stays)."""
+    _mount("-o", f"remount,size={size}", str(disk))
+
+
+def fill(disk: Path, *, free_bytes: int = 0) -> None:
+    """Fill ``disk`` with the file ``filler`` until about ``free_bytes`` are left."""
+    with open(disk / "filler", "ab") as filler:
+        try:
+            while (lambda v: v.f_bavail * v.f_frsize)(os.statvfs(disk)) > free_bytes:
+                filler.write(b"\0" * 4096)
+                filler.flush()
+        except OSError:
+            pass  # full
+
+
+@contextlib.contextmanager
+def full_disk(folder: Path, *, free_bytes: int = 0) -> Iterator[Path]:
+    """``folder``: a small RAM disk mounted there (root only) and filled up but for about
+    ``free_bytes``; unmounted afterwards."""
+    with ram_disk(folder) as disk:
+        fill(disk, free_bytes=free_bytes)
+        yield disk

@@ -45,7 +45,7 @@ from navrl.store import (
 )
 from navrl.store import schema as schema_module
 from navrl.store import transactions as transactions_module
-from navrl.store.urls import display_url
+from navrl.store.urls import display_url, store_files
 
 if __name__ == "__main__":  # run as a script (a child process below): the repository is not on the path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -1184,3 +1184,20 @@ def test_upgrading_to_0006_keeps_every_row_and_ends_id_reuse(db_path):
         assert new_run(store, name="last").id == later.id + 1
         store.delete_run(kept.id)  # the children still cascade
     assert rows_of(db_path, counts) == [(1, 0, 0, 0)]
+
+
+def test_vacuum_gives_a_deleted_runs_room_back_and_keeps_the_rest(store):
+    kept, gone = new_run(store, name="kept"), new_run(store, name="gone")
+    store.save_checkpoint(kept, step=1000, state=blob("kept", 50_000))
+    store.save_checkpoint(gone, step=1000, state=blob("gone", 2_000_000))
+    store.delete_run(gone.id)
+    def size() -> int:  # the file and its write-ahead log
+        return sum(f.stat().st_size for f in store_files(store.url) if f.exists())
+
+    before = size()
+    store.vacuum()
+    if store_files(store.url):  # SQLite rewrites the file; PostgreSQL marks the room reusable
+        assert size() < before - 1_500_000
+    assert [r.name for r in store.list_runs()] == ["kept"]
+    assert store.load_checkpoint(store.latest_checkpoint(kept.id)) == blob("kept", 50_000)
+    assert new_run(store).id == gone.id + 1  # ids still never come back

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -16,7 +17,7 @@ import torch
 from navrl.checkpoints import decode
 from navrl.cli import app
 from navrl.store import Run, Store
-from tests.helpers import cli, runner
+from tests.helpers import TINY, cli, fill, full_disk, ram_disk, resize, runner
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -420,3 +421,53 @@ def test_an_interrupt_while_a_run_is_claimed_gives_the_run_back(
         assert run.status == "created" and run.steps_done == 0
     code, out = cli("train", "1", "--store", db)  # and it trains as if nothing happened
     assert code == 0, out
+
+
+def test_a_disk_that_fills_mid_run_interrupts_it_and_resume_continues(tmp_path: Path) -> None:
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY)
+    with ram_disk(tmp_path / "disk", size="4m") as disk:
+        db = str(disk / "s.db")
+        code, out = cli("create", "--steps", "2400", "--config", str(config), "--name", "r", "--store", db)
+        assert code == 0, out
+        fill(disk, free_bytes=800 * 1024)  # room for the first checkpoint, not for the run
+        code, out = cli("train", "r", "--store", db)
+        assert code == 1 and "the disk that holds it is full" in out and "`navrl resume 1`" in out, out
+        assert re.search(r"stopped at step [\d,]+; its last checkpoint is at step [\d,]+", out), out
+        assert "Traceback" not in out
+        resize(disk, "64m")
+        with Store.open(db) as store:
+            run = store.get_run("r")
+            assert run.status == "interrupted" and "the store's disk was full" in run.notes
+        code, out = cli("resume", "r", "--store", db)
+        assert code == 0, out
+        with Store.open(db) as store:
+            assert store.get_run("r").status == "finished"
+            assert store.get_run("r").steps_done == 2400
+
+
+def test_a_store_that_cannot_be_made_on_a_full_disk_leaves_no_file(tmp_path: Path) -> None:
+    with full_disk(tmp_path / "disk") as disk:
+        for command in ("train", "create"):
+            code, out = cli(command, "--steps", "10", "--store", str(disk / "new.db"))
+            assert code == 1 and f"the disk that holds {disk} is full" in out and out.count("\n") == 1, out
+            assert sorted(p.name for p in disk.iterdir()) == ["filler"]
+    empty = tmp_path / "empty.db"
+    empty.write_bytes(b"")
+    code, out = cli("runs", "list", "--store", str(empty))  # a command that only reads makes no store
+    assert code == 1 and "no navrl tables yet" in out, out
+    code, out = cli("train", "--steps", "10", "--set", "train.eval_episodes=1", "--store", str(empty))
+    assert code == 0, out
+
+
+def test_db_vacuum_gives_a_deleted_runs_room_back(tmp_path: Path) -> None:
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY)
+    db = str(tmp_path / "s.db")
+    assert cli("train", "--steps", "800", "--config", str(config), "--store", db)[0] == 0
+    assert cli("runs", "delete", "1", "--yes", "--store", db)[0] == 0
+    code, out = cli("db", "vacuum", "--store", db)
+    before, after = (float(x) for x in re.findall(r"([\d.]+) MB", out))
+    assert code == 0 and after < before, out
+    code, out = cli("db", "vacuum", "--store", str(tmp_path / "none.db"))
+    assert code == 1 and "no store at" in out

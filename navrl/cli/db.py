@@ -1,4 +1,4 @@
-"""navrl db: the store's schema (upgrade, current)."""
+"""navrl db: the store's schema (upgrade, current) and its upkeep (vacuum)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ from navrl.cli.app import (
 )
 
 db_app = typer.Typer(
-    help="The run store's schema: create or upgrade it, show its version.", no_args_is_help=True
+    help="The run store: create or upgrade its schema, show its version, give deleted runs' room back.",
+    no_args_is_help=True,
 )
 
 
@@ -53,6 +54,29 @@ def db_current(store: StoreOpt = None, as_json: JsonOpt = False) -> None:
         )
         return
     console.print(status.describe(), highlight=False, soft_wrap=True, markup=False)
+
+
+@db_app.command("vacuum")
+def db_vacuum(store: StoreOpt = None) -> None:
+    """Give the room of deleted runs back to the disk (SQLite rewrites the file: it needs free
+    room up to the store's size while it runs)."""
+    from navrl.runs import open_store
+    from navrl.store import display_url
+    from navrl.store.urls import store_files
+
+    def size() -> int:
+        return sum(f.stat().st_size for f in store_files(st.url) if f.exists())
+
+    with user_errors(), open_store(store) as st:
+        before = size()
+        st.vacuum()
+        after = size()
+    where = display_url(st.url)
+    if store_files(st.url):
+        message = f"{where}: {before / 1e6:.1f} MB → {after / 1e6:.1f} MB"
+    else:
+        message = f"{where}: vacuumed"
+    console.print(message, highlight=False, soft_wrap=True, markup=False)
 
 
 app.add_typer(db_app, name="db")

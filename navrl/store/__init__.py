@@ -25,6 +25,7 @@ from navrl.store.errors import (
     StoreBusyError,
     StoreConflictError,
     StoreError,
+    StoreFullError,
     StoreOpenError,
     StoreValueError,
 )
@@ -71,6 +72,7 @@ __all__ = [
     "StoreBusyError",
     "StoreConflictError",
     "StoreError",
+    "StoreFullError",
     "StoreOpenError",
     "StoreValueError",
     "Sweep",

@@ -3,6 +3,7 @@ drivers, and database errors translated into one-line store errors."""
 
 from __future__ import annotations
 
+import shutil
 from typing import Any
 
 import sqlalchemy as sa
@@ -11,7 +12,7 @@ from sqlalchemy.engine import Connection, Engine, make_url
 from sqlalchemy.exc import ArgumentError, DBAPIError, IntegrityError, NoSuchModuleError, SQLAlchemyError
 
 from navrl.errors import first_line
-from navrl.store.errors import StoreBusyError, StoreConflictError, StoreError, StoreOpenError
+from navrl.store.errors import StoreBusyError, StoreConflictError, StoreError, StoreFullError, StoreOpenError
 from navrl.store.urls import STORE_ENV, display_url, is_sqlite, read_only_url, sqlite_path
 
 #: Connection execution option that marks a write transaction (BEGIN IMMEDIATE on SQLite).
@@ -37,6 +38,11 @@ def _install_sqlite_hooks(engine: Engine, *, busy_timeout_s: float, foreign_keys
             # process loses nothing it committed and the file is never corrupted; only an
             # OS crash or power cut may drop the last commits. FULL costs an fsync per write.
             cursor.execute("PRAGMA synchronous = NORMAL")
+            # A deleted row's pages go back to the file's free list for later writes. This
+            # SQLite build overwrites them with zeros first (secure_delete), which writes every
+            # page of a deleted checkpoint once more: deleting runs on a full disk failed, and
+            # refilled it once there was room. Reclaiming the space: `navrl db vacuum`.
+            cursor.execute("PRAGMA secure_delete = OFF")
             # SQLite enforces foreign keys only when asked, per connection; deleting a run
             # relies on them to cascade to its checkpoints, metrics and evaluations.
             # Migrations turn them off: SQLite alters a table by rebuilding it, and dropping
@@ -93,6 +99,20 @@ def _create_engine(url: str, *, busy_timeout_s: float, foreign_keys: bool = True
     return engine
 
 
+#: SQLite's "database or disk is full"; PostgreSQL's disk_full class (53100) and out of memory.
+_SQLITE_FULL, _FULL_SQLSTATES = 13, frozenset({"53100", "53200"})
+
+
+def _is_full(exc: DBAPIError) -> bool:
+    """Whether ``exc`` means "no room left for this write"."""
+    orig = exc.orig
+    code = getattr(orig, "sqlite_errorcode", None)
+    if code is not None:
+        return code & 0xFF == _SQLITE_FULL
+    state = getattr(orig, "sqlstate", None) or getattr(orig, "pgcode", None)
+    return state in _FULL_SQLSTATES or "No space left on device" in str(orig)
+
+
 #: SQLSTATEs worth retrying: serialization failure, deadlock detected, lock not available.
 _TRANSIENT_SQLSTATES = frozenset({"40001", "40P01", "55P03"})
 _SQLITE_BUSY, _SQLITE_LOCKED = 5, 6
@@ -115,6 +135,11 @@ def _translate(exc: SQLAlchemyError, url: str) -> StoreError:
         reason = first_line(exc.orig) or type(exc.orig).__name__
         if _is_transient(exc):
             return StoreBusyError(f"store {where} is locked by another process ({reason})")
+        if _is_full(exc):
+            return StoreFullError(
+                f"store {where}: the disk that holds it is full ({reason}); nothing of this write was "
+                "stored, what was stored before is intact: free some space"
+            )
         if "readonly database" in reason:
             return StoreError(
                 f"store {where} is read-only here ({reason}); nothing was written: this command "
@@ -142,6 +167,14 @@ def _starts_like_sqlite(path) -> bool:
     return bool(head) and b"SQLite format 3\x00".startswith(head)
 
 
+def _disk_full(path) -> bool:
+    """Whether the disk holding ``path`` has no room for SQLite's index beside it (32 KiB)."""
+    try:
+        return shutil.disk_usage(path.parent).free < 64 * 1024
+    except OSError:
+        return False
+
+
 def _open_error(exc: SQLAlchemyError, url: str) -> StoreOpenError:
     reason = first_line(exc.orig if isinstance(exc, DBAPIError) else exc)
     path = sqlite_path(url)
@@ -151,6 +184,9 @@ def _open_error(exc: SQLAlchemyError, url: str) -> StoreOpenError:
         reason, hint = f"{path} is a directory", "give the path of a file"
     elif not path.parent.is_dir():
         reason, hint = f"directory {path.parent} does not exist", "create it first"
+    elif _disk_full(path):
+        reason = f"the disk that holds {path.parent} is full ({reason})"
+        hint = "free some space (SQLite needs room beside the store even to read it)"
     elif "not a database" in reason or "malformed" in reason:
         size = path.stat().st_size if path.exists() else 0
         truncated = 0 < size < 100 and _starts_like_sqlite(path)  # shorter than a SQLite header
@@ -165,3 +201,33 @@ def _open_error(exc: SQLAlchemyError, url: str) -> StoreOpenError:
         f"cannot open store {display_url(url)}: {reason}; {hint}, or choose another store with "
         f"--store or ${STORE_ENV}"
     )
+
+
+def vacuum(engine: Engine, url: str) -> None:
+    """Give the room of deleted rows back to the disk: SQLite rewrites the file without its free
+    pages (VACUUM, needing free room up to the store's size while it runs; then the log is
+    emptied), PostgreSQL marks it reusable (VACUUM)."""
+    where = display_url(url)
+    raw = engine.raw_connection()
+    try:
+        if engine.dialect.name == "sqlite":
+            raw.driver_connection.execute("VACUUM")
+            raw.driver_connection.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        else:
+            raw.driver_connection.autocommit = True  # VACUUM runs outside a transaction
+            with raw.driver_connection.cursor() as cursor:
+                cursor.execute("VACUUM")
+    except Exception as exc:  # the driver's own errors: no SQLAlchemy statement around them
+        reason = first_line(exc) or type(exc).__name__
+        if "full" in reason or "No space" in reason:
+            raise StoreFullError(
+                f"store {where}: cannot vacuum it ({reason}); it needs free room up to the store's size "
+                "while it runs, and nothing was changed"
+            ) from None
+        if "locked" in reason or "busy" in reason:
+            raise StoreBusyError(
+                f"store {where} is in use by another process ({reason}); vacuum it later"
+            ) from None
+        raise StoreError(f"store {where}: cannot vacuum it ({reason})") from None
+    finally:
+        raw.close()

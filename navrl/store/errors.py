@@ -21,6 +21,11 @@ class StoreBusyError(StoreError):
     """Another process held the write lock for longer than the store was willing to wait."""
 
 
+class StoreFullError(StoreError):
+    """The disk (or the database server's) holding the store is full: nothing of the write was
+    stored, and what was stored before is intact."""
+
+
 class StoreConflictError(StoreError):
     """The write contradicts what is stored: a taken name, a duplicate row, a bad status change."""
 

@@ -222,6 +222,12 @@ class Store:
             steps_done = _as_int(steps_done, "steps_done")
         return self._write(lambda s: runs.update_status(s, ref, status, steps_done=steps_done, url=self.url))
 
+    def vacuum(self) -> None:
+        """Give the room of deleted runs back to the disk (see :func:`navrl.store.engine.vacuum`)."""
+        from navrl.store.engine import vacuum
+
+        vacuum(self.engine, self.url)
+
     def check_writable(self, ref: RunRef) -> None:
         """Raise StoreError now if this store cannot be written (a read-only file or role), so
         that a long computation is not thrown away at the end: rewrites ``ref``'s row with
