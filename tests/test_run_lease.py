@@ -143,6 +143,7 @@ def test_a_lease_on_another_host_holds_until_it_lapses(store_run):
         lambda: st.delete_run(run.id),
         lambda: st.rewind(run.id, 0),
         lambda: st.update_run(run.id, steps_planned=200),
+        st.vacuum,  # the whole store, under the trainer's writes
     ):
         with pytest.raises(RunOwnedError):
             change()

@@ -1191,6 +1191,7 @@ def test_vacuum_gives_a_deleted_runs_room_back_and_keeps_the_rest(store):
     store.save_checkpoint(kept, step=1000, state=blob("kept", 50_000))
     store.save_checkpoint(gone, step=1000, state=blob("gone", 2_000_000))
     store.delete_run(gone.id)
+
     def size() -> int:  # the file and its write-ahead log
         return sum(f.stat().st_size for f in store_files(store.url) if f.exists())
 

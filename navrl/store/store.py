@@ -30,6 +30,7 @@ from navrl.store import checkpoints, evaluations, metrics, models, runs, sweeps
 from navrl.store.checkpoints import _checkpoint_id
 from navrl.store.errors import (
     CheckpointNotFoundError,
+    RunOwnedError,
     StoreConflictError,
     StoreValueError,
 )
@@ -223,9 +224,16 @@ class Store:
         return self._write(lambda s: runs.update_status(s, ref, status, steps_done=steps_done, url=self.url))
 
     def vacuum(self) -> None:
-        """Give the room of deleted runs back to the disk (see :func:`navrl.store.engine.vacuum`)."""
+        """Give the room of deleted runs back to the disk (see :func:`navrl.store.engine.vacuum`).
+        Refused (RunOwnedError) while a live process trains a run of the store: a vacuum holds
+        the whole store for as long as it rewrites it, longer than a trainer's write waits."""
         from navrl.store.engine import vacuum
+        from navrl.store.lease import owned_elsewhere
 
+        for run in self.list_runs():
+            why = owned_elsewhere(run, "vacuum the store under")
+            if why is not None:
+                raise RunOwnedError(why)
         vacuum(self.engine, self.url)
 
     def check_writable(self, ref: RunRef) -> None:
