@@ -47,15 +47,16 @@ def open_store(url: str | None, *, create: bool = False) -> Store:
         # An empty SQLite file is made a store only by a command that makes stores; a database
         # on a server gets its schema on first use.
         return Store.open(resolved, create=create or path is None)
-    except BaseException:
-        if made:
+    except NavrlError as exc:
+        if made and "full" in str(exc):
             _remove_unmade(resolved)
         raise
 
 
 def _remove_unmade(url: str) -> None:
-    """Remove what a store creation that failed (a full disk) left: a file too small to hold
-    a schema, and its companions."""
+    """Remove what a store creation that the disk had no room for left: a file too small to
+    hold a schema, and its companions. (Only then: after any other failure a file this small
+    may be another process's store in the making, its schema still in its log.)"""
     files = store_files(url)
     with suppress(OSError):
         if files[0].stat().st_size <= _UNMADE_BYTES:
