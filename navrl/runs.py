@@ -290,7 +290,11 @@ def start_training(store: Store, run: Run, *, resume: bool, steps: int | None = 
         if steps is not None:
             run = store.replan_run(run.id, steps)
         # Forget what was recorded after the checkpoint (a crash may have flushed metrics past it).
-        trainer.run = store.rewind(run.id, 0 if checkpoint is None else checkpoint.step)
+        # A user's `navrl eval` of a checkpoint past it stays (the steps replayed remake it).
+        from navrl.evaluate import VALIDATION_SEED_OFFSET
+
+        restart = 0 if checkpoint is None else checkpoint.step
+        trainer.run = store.rewind(run.id, restart, trainer_seeds_from=VALIDATION_SEED_OFFSET)
     except BaseException:  # an error, or a KeyboardInterrupt before any signal handler is in place
         if trainer is not None:
             trainer.close()

@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 from datetime import UTC, datetime, timedelta
+from pathlib import Path
 
 import pytest
 
@@ -164,3 +165,23 @@ def test_a_dead_pid_on_this_host_frees_the_run_at_once(store_run):
     assert st.update_status(run.id, "running").pid == os.getpid()
     assert st.update_status(run.id, "created").status == "created"  # a start that failed gives it back
     assert st.get_run(run.id).started_at is None
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="zombies are told apart through /proc")
+def test_a_killed_owner_not_yet_reaped_frees_the_run(store_run):
+    st, run, db = store_run
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        set_owner(db, run.id, host=HOST, pid=child.pid, beat_age_s=1)
+        assert st.get_run(run.id).owner_alive()
+        child.kill()
+        deadline = time.monotonic() + 10
+        while Path(f"/proc/{child.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":
+            assert time.monotonic() < deadline, "the child did not die"
+            time.sleep(0.01)
+        os.kill(child.pid, 0)  # a zombie still takes signal 0 ...
+        assert not st.get_run(run.id).owner_alive()  # ... but owns nothing
+        assert st.update_status(run.id, "running").pid == os.getpid()
+    finally:
+        child.kill()
+        child.wait()

@@ -146,13 +146,15 @@ def evaluation_summary(eps: list[EpisodeResult]) -> dict:
     }
 
 
-def add_evaluation(store: Store, run, *, step: int, outcomes: str = "sstc", checkpoint=None):
+def add_evaluation(
+    store: Store, run, *, step: int, outcomes: str = "sstc", checkpoint=None, eval_seed=10_000
+):
     eps = episodes(outcomes)
     return store.add_evaluation(
         run,
         step=step,
         world="boxes",
-        eval_seed=10_000,
+        eval_seed=eval_seed,
         deterministic=True,
         episodes=eps,
         checkpoint=checkpoint,
@@ -670,6 +672,17 @@ def test_rewind_forgets_what_came_after_a_step(store):
     assert [e.step for e in store.list_evaluations(run)] == [50]
     store.log_metrics(run, [("loss", 60, 6.0)])  # the replayed steps can be logged again
     store.save_checkpoint(run, step=70, state=b"s70 again")
+
+
+def test_rewind_keeps_the_evaluations_a_user_asked_for(store):
+    run = new_run(store)
+    lost = store.save_checkpoint(run, step=70, state=b"s70")
+    add_evaluation(store, run, step=70, checkpoint=lost, eval_seed=2_000_000_000)  # the trainer's
+    asked = add_evaluation(store, run, step=70, checkpoint=lost, eval_seed=1_000_000_000)  # navrl eval
+    store.rewind(run, 50, trainer_seeds_from=2_000_000_000)
+    (kept,) = store.list_evaluations(run)
+    assert (kept.id, kept.step, kept.checkpoint_id) == (asked.id, 70, None)  # its checkpoint is remade
+    assert store.list_checkpoints(run) == []
 
 
 def test_session_commits_rolls_back_and_wraps_database_errors(store):

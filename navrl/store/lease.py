@@ -45,8 +45,19 @@ def _lease_alive(
     except (ProcessLookupError, OverflowError, ValueError):
         return False
     except PermissionError:  # it exists, owned by another user
-        return True
-    return True
+        return not _zombie(pid)
+    return not _zombie(pid)
+
+
+def _zombie(pid: int) -> bool:
+    """Whether process ``pid`` has died but is not yet reaped by its parent (Linux: state Z or
+    X in /proc), which signal 0 still reaches; False where /proc cannot tell."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as stat:
+            state = stat.read().rsplit(b")", 1)[1].split()[0]  # after the name, which may hold ')'
+    except (OSError, IndexError):
+        return False
+    return state in (b"Z", b"X")
 
 
 def _is_me(row: Run | models.Run) -> bool:

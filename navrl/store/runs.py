@@ -15,7 +15,7 @@ import socket
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-from sqlalchemy import delete, select
+from sqlalchemy import and_, delete, select, true
 from sqlalchemy.orm import Session
 
 from navrl import __version__
@@ -346,15 +346,18 @@ def delete_run(session: Session, ref: RunRef, *, url: str) -> Run:
     return gone
 
 
-def rewind(session: Session, ref: RunRef, step: int, *, url: str) -> Run:
-    """Delete what a run recorded after ``step``; its steps done become ``step``."""
+def rewind(session: Session, ref: RunRef, step: int, *, url: str, trainer_seeds_from: int | None) -> Run:
+    """Delete what a run's training recorded after ``step`` — its metrics, checkpoints and
+    evaluations (with ``trainer_seeds_from``: only those of eval seeds from it, the trainer's
+    own; a user's evaluations stay) —; its steps done become ``step``."""
     row = run_row(session, ref, url=url, lock=True)
     _check_owner(row, "rewind")
-    for table, column in (
-        (models.Metric, models.Metric.step),
-        (models.Evaluation, models.Evaluation.step),
-        (models.Checkpoint, models.Checkpoint.step),
+    trainers = true() if trainer_seeds_from is None else models.Evaluation.eval_seed >= trainer_seeds_from
+    for table, condition in (
+        (models.Metric, models.Metric.step > step),
+        (models.Evaluation, and_(models.Evaluation.step > step, trainers)),
+        (models.Checkpoint, models.Checkpoint.step > step),
     ):
-        session.execute(delete(table).where(table.run_id == row.id, column > step))
+        session.execute(delete(table).where(table.run_id == row.id, condition))
     row.steps_done = step
     return _run_dc(row)
