@@ -336,6 +336,11 @@ class RobotConfig:
         require(self.control_period_s > 0, "control_period_s", f"must be > 0, got {self.control_period_s}")
 
 
+MAX_BEAMS = 4096
+"""Most lidar beams: far more than a real 2D lidar's (360–3,600), and still a scan pybullet
+traces in milliseconds."""
+
+
 @dataclass(frozen=True)
 class LidarConfig:
     """A planar scanning range finder at the robot's centre."""
@@ -355,6 +360,11 @@ class LidarConfig:
 
     def __post_init__(self) -> None:
         require(self.n_beams > 0, "n_beams", f"must be > 0, got {self.n_beams}")
+        require(
+            self.n_beams <= MAX_BEAMS,
+            "n_beams",
+            f"must be at most {MAX_BEAMS:,} (a beam every {360 / MAX_BEAMS:.2f}°), got {self.n_beams:,}",
+        )
         require(0 < self.fov_rad <= 2 * math.pi + 1e-9, "fov_rad", f"must be in (0, 2π], got {self.fov_rad}")
         require(self.max_range_m > 0, "max_range_m", f"must be > 0, got {self.max_range_m}")
         require(self.noise_std_m >= 0, "noise_std_m", f"must be >= 0, got {self.noise_std_m}")
@@ -617,6 +627,8 @@ class SimConfig:
                 "worlds",
                 f"weight of {name!r} must be > 0, got {weight}",
             )
+        total = sum(weight for _, weight in self.worlds)  # fsum raises on an overflow
+        require(math.isfinite(total), "worlds", f"the weights must add up to a finite number, got {total}")
 
     @property
     def mix(self) -> tuple[tuple[str, float], ...]:
@@ -1594,6 +1606,8 @@ def load_config_file(path: str) -> dict[str, Any]:
         data = json.loads(text) if as_json else tomllib.loads(text)
     except (OSError, UnicodeDecodeError) as exc:
         raise NavrlError(f"cannot read config file '{p}': {exc}") from None
+    except RecursionError:
+        raise NavrlError(f"config file '{p}' is nested too deeply to be settings") from None
     except json.JSONDecodeError as exc:
         raise NavrlError(f"config file '{p}' is not valid JSON: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
@@ -1619,6 +1633,9 @@ def build_run_config(
     from_file = load_config_file(file) if file is not None else {}
     pairs = {**(options or {}), **parse_overrides(overrides)}
     env = pairs.get("env", from_file.get("env", "nav"))
+    for key, value in (("env", env), ("algo", pairs.get("algo", from_file.get("algo")))):
+        if value is not None and not isinstance(value, str):  # a table or a list: unhashable below
+            raise ConfigError(f"{key}: expected a name, got {value!r}")
     if env not in ENV_ALGORITHMS:
         raise ConfigError(f"env: must be one of {', '.join(map(repr, ENV_ALGORITHMS))}, got {env!r}")
     _check_task_keys(env, from_file, pairs)

@@ -232,8 +232,16 @@ def _checked_sim(sim, mirror: bool) -> dict[str, Any]:
     from navrl.sim.worlds import WORLDS, get_world
 
     mix = sim.mix
+    named: dict[str, str] = {}
     for name, _ in mix:
-        check_task_fits(sim, get_world(name))
+        world = get_world(name)
+        if world.name in named:  # its evaluations and metrics (eval/NAME/...) would be one world's
+            raise NavrlError(
+                f"sim.worlds: {named[world.name]} and {name} are both named {world.name!r}; give each "
+                "world of a mix a name of its own (name = ... in its file)"
+            )
+        named[world.name] = name
+        check_task_fits(sim, world)
     if mirror:
         mirror_symmetry(sim)
     resolved = [(name if name in WORLDS else str(Path(name).resolve()), weight) for name, weight in mix]

@@ -386,3 +386,44 @@ def test_a_mistake_in_a_new_runs_settings_leaves_no_store_behind(args, tmp_path)
     code, out = cli(*args, "--store", str(db))
     assert code == 1 and "Traceback" not in out and len(out.strip().splitlines()) == 1, out
     assert not db.exists() and list(tmp_path.iterdir()) == []
+
+
+HOSTILE_FILES = {
+    "list.json": "[1, 2, 3]",
+    "gap.toml": "size_m = [6.0, 6.0]\n[random]\nboxes_m = [[0.5, 0.5]]\nwall_gap_m = 100\n",
+    "markup.toml": 'name = "[/oops]"\nsize_m = [6.0, 6.0]\n',
+    "lab.toml": 'name = "lab"\nsize_m = [6.0, 6.0]\n',
+    "lab2.toml": 'name = "lab"\nsize_m = [7.0, 7.0]\n',
+    "crowded.json": json.dumps(
+        {"size_m": [100, 100], "boxes": [{"center_m": [0, 0], "size_m": [0.1, 0.1]}] * 10_001}
+    ),
+    "deep.json": "[" * 5000 + "]" * 5000,
+    "mixbig.toml": 'sim.worlds = [["boxes", 1e308], ["maze", 1e308]]\n',
+}
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["worlds", "show", "list.json"], "must hold a table of settings, got list"),
+        (["create", "--world", "list.json"], "must hold a table of settings, got list"),
+        (["create", "--world", "gap.toml"], "random.wall_gap_m: 100 m leaves no room"),
+        (["worlds", "show", "markup.toml"], "'[/oops]' is not a world name"),
+        (["create", "--world", "lab.toml,lab2.toml"], "are both named 'lab'"),
+        (["create", "--world", "crowded.json"], "10,001 obstacles; a world holds at most 10,000"),
+        (["create", "--config", "deep.json"], "nested too deeply"),
+        (["create", "--set", "algo={x=1}"], "algo: expected a name"),
+        (["create", "--set", "env=[1]"], "env: expected a name"),
+        (["create", "--config", "mixbig.toml"], "must add up to a finite number"),
+        (["create", "--set", "sim.lidar.n_beams=1000000"], "must be at most 4,096"),
+    ],
+)
+def test_hostile_world_and_config_files_are_one_line(args, needle, tmp_path, monkeypatch):
+    """Each of these was a traceback (or a run stored that could never train) before."""
+    for name, text in HOSTILE_FILES.items():
+        (tmp_path / name).write_text(text)
+    monkeypatch.chdir(tmp_path)
+    store = ["--store", str(tmp_path / "s.db")] if args[0] == "create" else []
+    code, out = cli(*args, *store)
+    assert code == 1 and needle in out and out.count("\n") == 1, out
+    assert not (tmp_path / "s.db").exists()

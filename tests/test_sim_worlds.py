@@ -59,8 +59,10 @@ def _shapes(env: NavEnv) -> tuple[list[Box], list[Cylinder]]:
 def _point_clearance(env: NavEnv, point, boxes, cyls) -> float:
     from dataclasses import replace
 
+    from navrl.sim.worlds import RandomObstacles
+
     tiny = replace(
-        env.sim.world, size_m=(1e-3, 1e-3), boxes=(), cylinders=()
+        env.sim.world, size_m=(1e-3, 1e-3), boxes=(), cylinders=(), random=RandomObstacles()
     )  # a one-cell grid at the origin
     shifted_boxes = [replace(b, center_m=(b.center_m[0] - point[0], b.center_m[1] - point[1])) for b in boxes]
     shifted_cyls = [replace(c, center_m=(c.center_m[0] - point[0], c.center_m[1] - point[1])) for c in cyls]

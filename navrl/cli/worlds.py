@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from navrl.cli.app import (
@@ -69,13 +70,13 @@ def worlds_show(
     if as_json:
         print_json(info)
         return
-    console.print(f"[bold]{info['name']}[/]: {info['description']}")
+    console.print(f"[bold]{escape(info['name'])}[/]: {escape(info['description'])}", highlight=False)
     console.print(
         f"size {info['size_m'][0]:g} × {info['size_m'][1]:g} m, difficulty {info['difficulty']}, "
         f"{info['fixed_obstacles']} fixed and {info['random_obstacles']} random obstacles"
     )
     if output is not None:
-        console.print(f"wrote {output}")
+        console.print(f"wrote {escape(str(output))}", highlight=False)
 
 
 # -- navrl config ------------------------------------------------------------------------

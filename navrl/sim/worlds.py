@@ -26,6 +26,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,6 +44,11 @@ GRID_RESOLUTION_M = 0.1
 MAX_SIDE_M = 200.0
 """Longest arena side (m): its clearance grid is 2,000 × 2,000 cells (32 MB); a 100 km side
 would need terabytes. Checked when a world is loaded, before anything is built or stored."""
+MAX_OBSTACLES = 10_000
+"""Most obstacles (fixed and random) one world holds: pybullet refuses a collision shape
+somewhere past 12,000 boxes, and every obstacle is traced against the clearance grid."""
+_NAME = re.compile(r"[\w][\w .()+-]{0,63}")
+"""A world's name: shown in tables, progress bars and metric keys (eval/NAME/...)."""
 
 
 @dataclass(frozen=True)
@@ -112,6 +118,17 @@ class World:
     """Obstacles re-drawn every episode."""
 
     def __post_init__(self) -> None:
+        require(
+            isinstance(self.name, str) and _NAME.fullmatch(self.name) is not None,
+            "name",
+            f"{self.name!r} is not a world name: at most 64 letters, digits, spaces and . ( ) + - _, "
+            "starting with a letter or digit",
+        )
+        require(
+            isinstance(self.description, str) and self.description.isprintable(),
+            "description",
+            "must be one line of printable text",
+        )
         require(min(self.size_m) > 0, "size_m", f"width and height must be > 0, got {self.size_m}")
         require(
             max(self.size_m) <= MAX_SIDE_M,
@@ -120,6 +137,16 @@ class World:
             f"{GRID_RESOLUTION_M:g} m), got {self.size_m[0]:g} × {self.size_m[1]:g}",
         )
         hx, hy = self.size_m[0] / 2, self.size_m[1] / 2
+        count = len(self.boxes) + len(self.cylinders) + self.n_random
+        require(
+            count <= MAX_OBSTACLES, "boxes", f"{count:,} obstacles; a world holds at most {MAX_OBSTACLES:,}"
+        )
+        require(
+            self.random.wall_gap_m < min(hx, hy),
+            "random.wall_gap_m",
+            f"{self.random.wall_gap_m:g} m leaves no room in the {self.size_m[0]:g} × {self.size_m[1]:g} m "
+            f"arena: it must be below half its shorter side ({min(hx, hy):g} m)",
+        )
         shapes = [("boxes", i, b.center_m) for i, b in enumerate(self.boxes)]
         shapes += [("cylinders", i, c.center_m) for i, c in enumerate(self.cylinders)]
         for kind, i, (x, y) in shapes:
@@ -396,6 +423,10 @@ def load_world_file(path: str | Path) -> World:
         data = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
     except (OSError, ValueError) as exc:  # JSONDecodeError and TOMLDecodeError are ValueErrors
         raise NavrlError(f"cannot read world file '{p}': {exc}") from None
+    except RecursionError:
+        raise NavrlError(f"cannot read world file '{p}': nested too deeply") from None
+    if not isinstance(data, dict):
+        raise NavrlError(f"world file '{p}' must hold a table of settings, got {type(data).__name__}")
     data.setdefault("name", p.stem)
     return world_from_dict(data, source=str(p))
 
