@@ -228,7 +228,7 @@ def _checked_sim(sim, mirror: bool) -> dict[str, Any]:
     """Check one navigation task (its worlds exist and fit the task; its mirror, when the run
     learns from mirror images); the settings that make its world files' paths absolute."""
     from navrl.sim.robot import mirror_symmetry
-    from navrl.sim.task import check_task_fits
+    from navrl.sim.task import check_room, check_task_fits
     from navrl.sim.worlds import WORLDS, get_world
 
     mix = sim.mix
@@ -242,6 +242,7 @@ def _checked_sim(sim, mirror: bool) -> dict[str, Any]:
             )
         named[world.name] = name
         check_task_fits(sim, world)
+        check_room(sim, world)
     if mirror:
         mirror_symmetry(sim)
     resolved = [(name if name in WORLDS else str(Path(name).resolve()), weight) for name, weight in mix]

@@ -399,6 +399,7 @@ HOSTILE_FILES = {
     ),
     "deep.json": "[" * 5000 + "]" * 5000,
     "mixbig.toml": 'sim.worlds = [["boxes", 1e308], ["maze", 1e308]]\n',
+    "full.toml": "size_m = [3.0, 3.0]\nboxes = [{ center_m = [0.0, 0.0], size_m = [2.9, 2.9] }]\n",
 }
 
 
@@ -416,6 +417,8 @@ HOSTILE_FILES = {
         (["create", "--set", "env=[1]"], "env: expected a name"),
         (["create", "--config", "mixbig.toml"], "must add up to a finite number"),
         (["create", "--set", "sim.lidar.n_beams=1000000"], "must be at most 4,096"),
+        (["create", "--world", "full.toml"], "found no start and goal with enough room"),
+        (["train", "--world", "full.toml", "--steps", "100"], "found no start and goal with enough room"),
     ],
 )
 def test_hostile_world_and_config_files_are_one_line(args, needle, tmp_path, monkeypatch):
@@ -423,7 +426,7 @@ def test_hostile_world_and_config_files_are_one_line(args, needle, tmp_path, mon
     for name, text in HOSTILE_FILES.items():
         (tmp_path / name).write_text(text)
     monkeypatch.chdir(tmp_path)
-    store = ["--store", str(tmp_path / "s.db")] if args[0] == "create" else []
+    store = ["--store", str(tmp_path / "s.db")] if args[0] in ("create", "train") else []
     code, out = cli(*args, *store)
     assert code == 1 and needle in out and out.count("\n") == 1, out
     assert not (tmp_path / "s.db").exists()

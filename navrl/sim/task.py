@@ -118,6 +118,27 @@ def sample_start_goal(
     return None
 
 
+def check_room(config: SimConfig, world: World, *, layouts: int = 20) -> None:
+    """Raise :func:`no_room_error` when none of ``layouts`` layouts of ``world`` (drawn from a
+    fixed seed) has a start and a goal that fit the task: checked before a run is stored, so
+    that a world without room is refused then, not when training starts. (An episode tries
+    LAYOUT_ATTEMPTS layouts; a world that passes here with some layouts to spare is far from
+    running out of them.)"""
+    from navrl.sim.worlds import clearance_grid, draw_layout, with_layout_clearance
+
+    robot, task = config.robot, config.task
+    fixed = clearance_grid(world, [*world.walls, *world.boxes], list(world.cylinders))
+    reach = robot.radius_m + task.clearance_m + GRID_RESOLUTION_M
+    rng = np.random.default_rng(0)
+    for _ in range(layouts if world.n_random else 1):
+        layout = draw_layout(world, rng)
+        grid = fixed if layout.empty else with_layout_clearance(fixed, world, layout, reach)
+        space = free_space(grid, world, robot.radius_m, task.clearance_m)
+        if sample_start_goal(space, task.min_goal_distance_m, rng) is not None:
+            return
+    raise no_room_error(world)
+
+
 def no_room_error(world: World) -> NavrlError:
     return NavrlError(
         f"world '{world.name}': found no start and goal with enough room in {LAYOUT_ATTEMPTS} layouts; "
