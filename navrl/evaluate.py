@@ -561,10 +561,11 @@ def evaluate_checkpoint(
 
 
 class UnstoredEvaluation(NavrlError):
-    """The episodes ran but the store refused their evaluation (its disk filled up, say): the
-    result comes with the error, to be shown before it."""
+    """The episodes ran but the store refused their evaluation (its disk filled up, the run
+    was deleted meanwhile): the result (an EvalResult, or --robustness's conditions) comes
+    with the error, to be shown before it."""
 
-    def __init__(self, message: str, result: EvalResult, checkpoint: Any):
+    def __init__(self, message: str, result: Any, checkpoint: Any):
         super().__init__(message)
         self.result, self.checkpoint = result, checkpoint
 

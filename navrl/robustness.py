@@ -16,7 +16,15 @@ from typing import Any
 
 from navrl.config import SimConfig, apply_overrides
 from navrl.errors import NavrlError
-from navrl.evaluate import EvalResult, eval_seed, evaluate_policy, load_checkpoint_policy, store_result
+from navrl.evaluate import (
+    EvalResult,
+    UnstoredEvaluation,
+    eval_seed,
+    evaluate_policy,
+    load_checkpoint_policy,
+    store_result,
+)
+from navrl.store import StoreError
 
 
 @dataclass(frozen=True)
@@ -103,9 +111,12 @@ def evaluate_robustness(
                 perturbation.name, settings, evaluate_under(loaded, settings, episodes=episodes, seed=seed)
             )
         )
-    for row in [*rows[1:], rows[0]]:  # the nominal one last: `runs list` shows the last evaluation
-        conditions = None if row.name == "nominal" else {"name": row.name, "settings": row.settings}
-        store_result(store, checkpoint, row.result, conditions)
+    try:
+        for row in [*rows[1:], rows[0]]:  # the nominal one last: `runs list` shows the last evaluation
+            conditions = None if row.name == "nominal" else {"name": row.name, "settings": row.settings}
+            store_result(store, checkpoint, row.result, conditions)
+    except StoreError as exc:  # the run deleted meanwhile, a disk that filled: show the table anyway
+        raise UnstoredEvaluation(f"this evaluation is not stored: {exc}", rows, checkpoint) from None
     return rows, checkpoint
 
 

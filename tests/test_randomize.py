@@ -159,6 +159,24 @@ def test_robustness_evaluates_every_perturbation_and_stores_them(tmp_path: Path,
     assert json.loads(out)["runs"][0]["test"]["episodes"] == 2  # the nominal row, not a perturbed one
 
 
+def test_robustness_the_store_refuses_is_shown_then_refused(tmp_path: Path, fast: Path, monkeypatch):
+    from navrl.store import Store, StoreFullError
+
+    db = str(tmp_path / "runs.db")
+    stored_run(db, steps=1000, config=fast, name="r", overrides=["sim.task.max_steps=60"])
+
+    def full(*args, **kwargs):
+        raise StoreFullError("store x: the disk that holds it is full")
+
+    monkeypatch.setattr(Store, "add_evaluation", full)
+    code, out = cli("eval", "r", "--robustness", "--episodes", "2", "--store", db)
+    assert code == 1 and "latency 2 periods" in out, out
+    assert (
+        out.strip().splitlines()[-1]
+        == "error: this evaluation is not stored: store x: the disk that holds it is full"
+    )
+
+
 @pytest.mark.parametrize(
     ("args", "needle"),
     [

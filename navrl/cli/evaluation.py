@@ -106,6 +106,7 @@ def _print_result(result, ckpt, record, as_json: bool) -> None:
 def _robustness(run_ref, checkpoint, world, episodes, seed, stochastic, record, store, as_json) -> None:
     """`navrl eval --robustness`: the nominal and perturbed evaluations, one table."""
     from navrl.errors import NavrlError
+    from navrl.evaluate import UnstoredEvaluation
     from navrl.robustness import evaluate_robustness
 
     with user_errors():
@@ -115,9 +116,17 @@ def _robustness(run_ref, checkpoint, world, episodes, seed, stochastic, record, 
                 "leave out " + ("--record" if record is not None else "--stochastic")
             )
         with _open_store(store) as st:
-            rows, ckpt = evaluate_robustness(
-                st, run_ref, which=checkpoint, world=world, episodes=episodes, seed=seed
-            )
+            try:
+                rows, ckpt = evaluate_robustness(
+                    st, run_ref, which=checkpoint, world=world, episodes=episodes, seed=seed
+                )
+            except UnstoredEvaluation as exc:
+                _print_robustness(exc.result, exc.checkpoint, as_json)
+                raise
+    _print_robustness(rows, ckpt, as_json)
+
+
+def _print_robustness(rows, ckpt, as_json: bool) -> None:
     nominal = rows[0].result
     table = [row.to_dict(nominal) for row in rows]
     if as_json:
