@@ -16,6 +16,7 @@ import functools
 import inspect
 import itertools
 import math
+import re
 import textwrap
 import tomllib
 import types
@@ -580,6 +581,9 @@ class SimConfig:
     worlds: tuple[tuple[str, float], ...] = ()
     """A weighted mix of worlds, (world, weight) pairs, e.g. [["boxes", 1], ["maze", 2]]: each
     episode of each robot draws its world with these odds. Set, it replaces world."""
+    world_files: tuple[tuple[str, str], ...] = ()
+    """Set by navrl when the run is created: (path, sha256) of each world file the run drives
+    in, checked whenever its world is built (an edited file would make other episodes)."""
     action: str = "discrete"
     """Action space: 'discrete' (the discrete_actions table) or 'continuous' (Box [-1, 1]^2 → v, ω)."""
     discrete_actions: tuple[tuple[float, float], ...] = DEFAULT_DISCRETE_ACTIONS
@@ -621,6 +625,12 @@ class SimConfig:
         names = [name for name, _ in self.mix]
         require(all(names), key, f"names an empty world in {self.world_label!r}")
         require(len(set(names)) == len(names), key, f"names a world twice in {self.world_label!r}")
+        for path, digest in self.world_files:
+            require(
+                re.fullmatch(r"[0-9a-f]{64}", str(digest)) is not None,
+                "world_files",
+                f"{path}: {digest!r} is not a sha256 (navrl sets these when a run is created)",
+            )
         for name, weight in self.worlds:
             require(
                 weight > 0 and math.isfinite(weight),
@@ -644,7 +654,8 @@ class SimConfig:
 
     def single(self, world: str) -> SimConfig:
         """These settings in one world of the mix (or any world): its evaluations."""
-        return dataclasses.replace(self, world=world, worlds=())
+        files = tuple(pair for pair in self.world_files if pair[0] == world)
+        return dataclasses.replace(self, world=world, worlds=(), world_files=files)
 
 
 # ---------------------------------------------------------------------------------------

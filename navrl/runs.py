@@ -229,7 +229,7 @@ def _checked_sim(sim, mirror: bool) -> dict[str, Any]:
     learns from mirror images); the settings that make its world files' paths absolute."""
     from navrl.sim.robot import mirror_symmetry
     from navrl.sim.task import check_room, check_task_fits
-    from navrl.sim.worlds import WORLDS, get_world
+    from navrl.sim.worlds import WORLDS, file_sha256, get_world
 
     mix = sim.mix
     named: dict[str, str] = {}
@@ -246,11 +246,16 @@ def _checked_sim(sim, mirror: bool) -> dict[str, Any]:
     if mirror:
         mirror_symmetry(sim)
     resolved = [(name if name in WORLDS else str(Path(name).resolve()), weight) for name, weight in mix]
-    if resolved == list(mix):
-        return {}
-    if sim.worlds:
-        return {"sim.worlds": [list(pair) for pair in resolved]}
-    return {"sim.world": ",".join(name for name, _ in resolved)}
+    fixes: dict[str, Any] = {}
+    if resolved != list(mix):
+        if sim.worlds:
+            fixes["sim.worlds"] = [list(pair) for pair in resolved]
+        else:
+            fixes["sim.world"] = ",".join(name for name, _ in resolved)
+    files = [[name, file_sha256(name)] for name, _ in resolved if name not in WORLDS]
+    if files or sim.world_files:
+        fixes["sim.world_files"] = files
+    return fixes
 
 
 def start_training(store: Store, run: Run, *, resume: bool, steps: int | None = None) -> Trainer:

@@ -198,3 +198,28 @@ def test_the_shipped_generalist_recipe_creates_a_run(tmp_path: Path, monkeypatch
     assert sim["reward"]["progress"]["distance"] == "geodesic"
     worlds = ["empty", "pillars", "boxes", "warehouse", "corridor", "maze"]
     assert [name for name, _ in sim["worlds"]] == worlds
+
+
+def test_a_world_file_edited_after_the_run_was_made_is_refused(tmp_path: Path, tiny: Path):
+    lab = tmp_path / "lab.toml"
+    lab.write_text('name = "lab"\nsize_m = [6.0, 6.0]\n')
+    db = str(tmp_path / "s.db")
+    code, out = cli(
+        "create", "--world", f"{lab},maze", "--steps", "400", "--config", str(tiny), "--store", db
+    )
+    assert code == 0, out
+    with open_store(db) as store:
+        (pinned,) = store.get_run(1).config["sim"]["world_files"]
+    assert pinned[0] == str(lab.resolve()) and len(pinned[1]) == 64
+    lab.write_text('name = "lab"\nsize_m = [8.0, 8.0]\n')  # another world under the same name
+    code, out = cli("train", "1", "--store", db)
+    assert code == 1 and f"world file {lab.resolve()} has changed since this run was created" in out, out
+    with open_store(db) as store:
+        assert store.get_run(1).status == "created"  # given back untouched
+    lab.write_text('name = "lab"\nsize_m = [6.0, 6.0]\n')  # as it was: the run trains
+    assert cli("train", "1", "--store", db)[0] == 0
+    lab.write_text('name = "lab"\nsize_m = [7.0, 7.0]\n')
+    code, out = cli("eval", "1", "--episodes", "2", "--store", db)
+    assert code == 1 and "has changed" in out
+    code, out = cli("eval", "1", "--episodes", "2", "--world", "boxes", "--store", db)  # another world
+    assert code == 0, out

@@ -33,6 +33,7 @@ from navrl.sim.worlds import (
     GRID_RESOLUTION_M,
     WALL_THICKNESS_M,
     Layout,
+    check_world_files,
     clearance_grid,
     draw_layout,
     get_world,
@@ -76,6 +77,7 @@ class NavSim:
             raise ValueError(f"num_robots must be >= 1, got {num_robots}")
         self.config = config
         mix = config.mix
+        check_world_files(config.world_files)  # the run's world files as they were when it was made
         self.worlds = [get_world(name) for name, _ in mix]
         weights = np.array([weight for _, weight in mix])
         self.world_odds = weights / weights.sum()

@@ -431,6 +431,28 @@ def load_world_file(path: str | Path) -> World:
     return world_from_dict(data, source=str(p))
 
 
+def file_sha256(path: str | Path) -> str:
+    """The sha256 of a world file's bytes."""
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def check_world_files(files: tuple[tuple[str, str], ...]) -> None:
+    """Refuse (NavrlError) a world file that is no longer the one a run was created with."""
+    for path, digest in files:
+        try:
+            now = file_sha256(path)
+        except OSError:
+            continue  # a file that is gone: loading it says so
+        if now != digest:
+            raise NavrlError(
+                f"world file {path} has changed since this run was created (sha256 {digest[:12]}… then, "
+                f"{now[:12]}… now): its episodes would no longer be the run's; put the file back as it "
+                "was, or create a new run for the new world"
+            )
+
+
 def get_world(name_or_path: str | World) -> World:
     """A built-in world by name, or a world file by path (.toml/.json)."""
     if isinstance(name_or_path, World):
