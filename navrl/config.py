@@ -214,6 +214,17 @@ def from_dict(cls: type[C], data: Mapping[str, Any], *, prefix: str = "") -> C:
         raise
 
 
+def unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object's pairs as a dict, refusing a key given twice (json keeps the last one
+    silently; TOML refuses it itself)."""
+    data: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in data:
+            raise ValueError(f"key {key!r} is given twice in one object")
+        data[key] = value
+    return data
+
+
 def parse_value(text: str) -> Any:
     """A ``--set`` value: a TOML literal (``24``, ``0.5``, ``true``, ``[1, 2]``) or a bare string."""
     try:
@@ -229,6 +240,8 @@ def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
         key, sep, text = item.partition("=")
         if not sep or not key.strip():
             raise ConfigError(f"override '{item}' is not of the form key=value")
+        if "\n" in item or "\r" in item:  # TOML would read the rest as settings of its own
+            raise ConfigError(f"override {item!r}: one setting per --set, on one line")
         pairs[key.strip()] = parse_value(text.strip())
     return pairs
 
@@ -1613,8 +1626,8 @@ def load_config_file(path: str) -> dict[str, Any]:
         raise NavrlError(f"config file '{p}' does not exist (navrl ships: {shipped})")
     as_json = p.suffix.lower() == ".json"
     try:
-        text = p.read_text()
-        data = json.loads(text) if as_json else tomllib.loads(text)
+        text = p.read_text(encoding="utf-8-sig")  # a byte-order mark, as some editors write, is skipped
+        data = json.loads(text, object_pairs_hook=unique_keys) if as_json else tomllib.loads(text)
     except (OSError, UnicodeDecodeError) as exc:
         raise NavrlError(f"cannot read config file '{p}': {exc}") from None
     except RecursionError:
@@ -1624,6 +1637,8 @@ def load_config_file(path: str) -> dict[str, Any]:
     except tomllib.TOMLDecodeError as exc:
         hint = " (a JSON file must be named *.json)" if text.lstrip().startswith("{") else ""
         raise NavrlError(f"config file '{p}' is not valid TOML: {exc}{hint}") from None
+    except ValueError as exc:  # unique_keys: a JSON key given twice
+        raise NavrlError(f"config file '{p}' is not valid settings: {exc}") from None
     if not isinstance(data, dict):
         raise NavrlError(f"config file '{p}' must hold a table of settings, not {type(data).__name__}")
     return data

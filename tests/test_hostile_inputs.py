@@ -400,6 +400,8 @@ HOSTILE_FILES = {
     "deep.json": "[" * 5000 + "]" * 5000,
     "mixbig.toml": 'sim.worlds = [["boxes", 1e308], ["maze", 1e308]]\n',
     "full.toml": "size_m = [3.0, 3.0]\nboxes = [{ center_m = [0.0, 0.0], size_m = [2.9, 2.9] }]\n",
+    "dup.json": '{"train": {"steps": 600}, "train": {"envs": 2}}',
+    "wdup.json": '{"size_m": [6, 6], "size_m": [7, 7]}',
 }
 
 
@@ -418,6 +420,9 @@ HOSTILE_FILES = {
         (["create", "--config", "mixbig.toml"], "must add up to a finite number"),
         (["create", "--set", "sim.lidar.n_beams=1000000"], "must be at most 4,096"),
         (["create", "--world", "full.toml"], "found no start and goal with enough room"),
+        (["create", "--config", "dup.json"], "key 'train' is given twice in one object"),
+        (["create", "--world", "wdup.json"], "key 'size_m' is given twice in one object"),
+        (["create", "--set", 'train.steps=600\nalgo="td3"'], "one setting per --set, on one line"),
         (["train", "--world", "full.toml", "--steps", "100"], "found no start and goal with enough room"),
     ],
 )
@@ -430,3 +435,13 @@ def test_hostile_world_and_config_files_are_one_line(args, needle, tmp_path, mon
     code, out = cli(*args, *store)
     assert code == 1 and needle in out and out.count("\n") == 1, out
     assert not (tmp_path / "s.db").exists()
+
+
+def test_a_byte_order_mark_and_an_upper_case_suffix_are_read(tmp_path, monkeypatch):
+    (tmp_path / "bom.toml").write_bytes(b"\xef\xbb\xbf[train]\nsteps = 600\n")
+    (tmp_path / "Cap.TOML").write_text('name = "cap"\nsize_m = [6.0, 6.0]\n')
+    monkeypatch.chdir(tmp_path)
+    code, out = cli(
+        "create", "--config", "bom.toml", "--world", "Cap.TOML", "--store", str(tmp_path / "s.db")
+    )
+    assert code == 0 and "600 steps" in out and "Cap.TOML" in out, out

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from navrl.config import from_dict
+from navrl.config import from_dict, unique_keys
 from navrl.errors import ConfigError, NavrlError, require
 
 WALL_THICKNESS_M = 0.1
@@ -419,8 +419,12 @@ def load_world_file(path: str | Path) -> World:
     if not p.is_file():
         raise NavrlError(f"world file '{p}' does not exist")
     try:
-        text = p.read_text()
-        data = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
+        text = p.read_text(encoding="utf-8-sig")  # a byte-order mark is skipped
+        data = (
+            json.loads(text, object_pairs_hook=unique_keys)
+            if p.suffix.lower() == ".json"
+            else tomllib.loads(text)
+        )
     except (OSError, ValueError) as exc:  # JSONDecodeError and TOMLDecodeError are ValueErrors
         raise NavrlError(f"cannot read world file '{p}': {exc}") from None
     except RecursionError:
@@ -459,7 +463,7 @@ def get_world(name_or_path: str | World) -> World:
         return name_or_path
     if name_or_path in WORLDS:
         return WORLDS[name_or_path]
-    if name_or_path.endswith((".toml", ".json")):
+    if name_or_path.lower().endswith((".toml", ".json")):
         return load_world_file(name_or_path)
     if Path(name_or_path).expanduser().is_dir():
         raise ConfigError(
