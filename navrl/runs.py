@@ -47,8 +47,8 @@ def open_store(url: str | None, *, create: bool = False) -> Store:
         # An empty SQLite file is made a store only by a command that makes stores; a database
         # on a server gets its schema on first use.
         return Store.open(resolved, create=create or path is None)
-    except NavrlError as exc:
-        if made and "full" in str(exc):
+    except StoreFullError:
+        if made:
             _remove_unmade(resolved)
         raise
 

@@ -101,31 +101,36 @@ def _create_engine(url: str, *, busy_timeout_s: float, foreign_keys: bool = True
 
 #: SQLite's "database or disk is full"; PostgreSQL's disk_full class (53100) and out of memory.
 _SQLITE_FULL, _FULL_SQLSTATES = 13, frozenset({"53100", "53200"})
-
-
-def _is_full(exc: DBAPIError) -> bool:
-    """Whether ``exc`` means "no room left for this write"."""
-    orig = exc.orig
-    code = getattr(orig, "sqlite_errorcode", None)
-    if code is not None:
-        return code & 0xFF == _SQLITE_FULL
-    state = getattr(orig, "sqlstate", None) or getattr(orig, "pgcode", None)
-    return state in _FULL_SQLSTATES or "No space left on device" in str(orig)
-
-
 #: SQLSTATEs worth retrying: serialization failure, deadlock detected, lock not available.
 _TRANSIENT_SQLSTATES = frozenset({"40001", "40P01", "55P03"})
 _SQLITE_BUSY, _SQLITE_LOCKED = 5, 6
 
 
-def _is_transient(exc: DBAPIError) -> bool:
-    """Whether ``exc`` means "another transaction holds a lock; try again"."""
-    orig = exc.orig
+def _driver_says(
+    orig: BaseException, sqlite_codes: tuple[int, ...], sqlstates: frozenset[str], text: str
+) -> bool:
+    """Whether the driver's error ``orig`` is of a kind: by SQLite's result code (extended codes
+    keep the base in the low byte), else by its SQLSTATE, else by ``text`` in its message."""
     code = getattr(orig, "sqlite_errorcode", None)
     if code is not None:
-        return code & 0xFF in (_SQLITE_BUSY, _SQLITE_LOCKED)  # extended codes keep the base in the low byte
+        return code & 0xFF in sqlite_codes
     state = getattr(orig, "sqlstate", None) or getattr(orig, "pgcode", None)
-    return state in _TRANSIENT_SQLSTATES or "database is locked" in str(orig)
+    return state in sqlstates or text in str(orig)
+
+
+def _locked(orig: BaseException) -> bool:
+    """Whether the driver's error means "another transaction holds a lock; try again"."""
+    return _driver_says(orig, (_SQLITE_BUSY, _SQLITE_LOCKED), _TRANSIENT_SQLSTATES, "database is locked")
+
+
+def _full(orig: BaseException) -> bool:
+    """Whether the driver's error means "no room left for this write"."""
+    return _driver_says(orig, (_SQLITE_FULL,), _FULL_SQLSTATES, "No space left on device")
+
+
+def _is_transient(exc: DBAPIError) -> bool:
+    """Whether ``exc`` means "another transaction holds a lock; try again"."""
+    return _locked(exc.orig)
 
 
 def _translate(exc: SQLAlchemyError, url: str) -> StoreError:
@@ -135,7 +140,7 @@ def _translate(exc: SQLAlchemyError, url: str) -> StoreError:
         reason = first_line(exc.orig) or type(exc.orig).__name__
         if _is_transient(exc):
             return StoreBusyError(f"store {where} is locked by another process ({reason})")
-        if _is_full(exc):
+        if _full(exc.orig):
             return StoreFullError(
                 f"store {where}: the disk that holds it is full ({reason}); nothing of this write was "
                 "stored, what was stored before is intact: free some space"
@@ -175,16 +180,19 @@ def _disk_full(path) -> bool:
         return False
 
 
-def _open_error(exc: SQLAlchemyError, url: str) -> StoreOpenError:
+def _open_error(exc: SQLAlchemyError, url: str) -> StoreError:
+    """A StoreOpenError that says why and what to do; a StoreFullError where the disk is full."""
     reason = first_line(exc.orig if isinstance(exc, DBAPIError) else exc)
     path = sqlite_path(url)
+    kind: type[StoreError] = StoreOpenError
     if path is None:
         hint = "check the URL, that the database server is up and that you may connect"
     elif path.is_dir():
         reason, hint = f"{path} is a directory", "give the path of a file"
     elif not path.parent.is_dir():
         reason, hint = f"directory {path.parent} does not exist", "create it first"
-    elif _disk_full(path):
+    elif (isinstance(exc, DBAPIError) and _full(exc.orig)) or _disk_full(path):
+        kind = StoreFullError
         reason = f"the disk that holds {path.parent} is full ({reason})"
         hint = "free some space (SQLite needs room beside the store even to read it)"
     elif "not a database" in reason or "malformed" in reason:
@@ -197,7 +205,7 @@ def _open_error(exc: SQLAlchemyError, url: str) -> StoreOpenError:
             hint = "give the path of a navrl store or of a new file"
     else:
         hint = "check that the file and its directory are readable and writable"
-    return StoreOpenError(
+    return kind(
         f"cannot open store {display_url(url)}: {reason}; {hint}, or choose another store with "
         f"--store or ${STORE_ENV}"
     )
@@ -219,12 +227,12 @@ def vacuum(engine: Engine, url: str) -> None:
                 cursor.execute("VACUUM")
     except Exception as exc:  # the driver's own errors: no SQLAlchemy statement around them
         reason = first_line(exc) or type(exc).__name__
-        if "full" in reason or "No space" in reason:
+        if _full(exc):
             raise StoreFullError(
                 f"store {where}: cannot vacuum it ({reason}); it needs free room up to the store's size "
                 "while it runs, and nothing was changed"
             ) from None
-        if "locked" in reason or "busy" in reason:
+        if _locked(exc):
             raise StoreBusyError(
                 f"store {where} is in use by another process ({reason}); vacuum it later"
             ) from None
