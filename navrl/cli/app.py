@@ -205,23 +205,14 @@ def _open_store(url: str | None, *, create: bool = False):
     return open_store(url, create=create)
 
 
-def _new_config(**settings):
-    """A new run's config from the command's options, checked before any store is opened:
-    a mistake in them leaves no store behind."""
-    from navrl.runs import new_run_config
+@contextmanager
+def _new_run(url: str | None, name: str | None, **settings):
+    """``(store, run)``: a new run of the command's options (``create`` and ``train``). Its
+    config is built and checked before any store is opened — a mistake leaves no store
+    behind —, then stored, in a store made if missing unless the run starts from another
+    run's weights (which must be in it)."""
+    from navrl.runs import new_run_config, open_store, starts_from_a_source, store_new_run
 
-    return new_run_config(**settings)
-
-
-def _open_for_new_run(url: str | None, cfg):
-    """The store a new run of ``cfg`` goes to: made if missing, unless the run starts from
-    another run's weights (which must be in it)."""
-    from navrl.runs import open_store, starts_from_a_source
-
-    return open_store(url, create=not starts_from_a_source(cfg))
-
-
-def _store_new(store, cfg, name: str | None):
-    from navrl.runs import store_new_run
-
-    return store_new_run(store, cfg, name=name)
+    cfg = new_run_config(**settings)
+    with open_store(url, create=not starts_from_a_source(cfg)) as store:
+        yield store, store_new_run(store, cfg, name=name)

@@ -22,10 +22,8 @@ from navrl.cli.app import (
     StepsOpt,
     StoreOpt,
     WorldOpt,
-    _new_config,
-    _open_for_new_run,
+    _new_run,
     _open_store,
-    _store_new,
     app,
     console,
     err_console,
@@ -62,8 +60,11 @@ def create(
     as_json: JsonOpt = False,
 ) -> None:
     """Create a run (config: defaults < --config file < --set) without training it."""
-    with user_errors():
-        cfg = _new_config(
+    with (
+        user_errors(),
+        _new_run(
+            store,
+            name,
             algo=algo,
             env=env,
             world=world,
@@ -74,13 +75,12 @@ def create(
             envs=envs,
             init_from=init_from,
             init_replay=init_replay,
-        )
-        with _open_for_new_run(store, cfg) as st:
-            run = _store_new(st, cfg, name)
-    if as_json:
-        print_json({"id": run.id, "name": run.name, "status": run.status})
-    else:
-        _announce(run, False)
+        ) as (_, run),
+    ):
+        if as_json:
+            print_json({"id": run.id, "name": run.name, "status": run.status})
+        else:
+            _announce(run, False)
 
 
 def _train_run(st, run, *, resume: bool, as_json: bool, steps: int | None = None) -> None:
@@ -151,7 +151,9 @@ def train(
             with _open_store(store) as st:
                 _train_run(st, st.get_run(run_ref), resume=False, as_json=as_json)
             return
-        cfg = _new_config(
+        with _new_run(
+            store,
+            name,
             algo=algo,
             env=env,
             world=world,
@@ -162,9 +164,8 @@ def train(
             envs=envs,
             init_from=init_from,
             init_replay=init_replay,
-        )
-        with _open_for_new_run(store, cfg) as st:
-            _train_run(st, _store_new(st, cfg, name), resume=False, as_json=as_json)
+        ) as (st, run):
+            _train_run(st, run, resume=False, as_json=as_json)
 
 
 @app.command()
