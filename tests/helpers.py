@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import subprocess
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -223,7 +224,7 @@ def fill(disk: Path, *, free_bytes: int = 0) -> None:
     """Fill ``disk`` with the file ``filler`` until about ``free_bytes`` are left."""
     with open(disk / "filler", "ab") as filler:
         try:
-            while (lambda v: v.f_bavail * v.f_frsize)(os.statvfs(disk)) > free_bytes:
+            while shutil.disk_usage(disk).free > free_bytes:
                 filler.write(b"\0" * 4096)
                 filler.flush()
         except OSError:

@@ -45,7 +45,7 @@ from navrl.store import (
 )
 from navrl.store import schema as schema_module
 from navrl.store import transactions as transactions_module
-from navrl.store.urls import display_url, store_files
+from navrl.store.urls import display_url, store_bytes
 
 if __name__ == "__main__":  # run as a script (a child process below): the repository is not on the path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -1205,13 +1205,10 @@ def test_vacuum_gives_a_deleted_runs_room_back_and_keeps_the_rest(store):
     store.save_checkpoint(gone, step=1000, state=blob("gone", 2_000_000))
     store.delete_run(gone.id)
 
-    def size() -> int:  # the file and its write-ahead log
-        return sum(f.stat().st_size for f in store_files(store.url) if f.exists())
-
-    before = size()
+    before = store_bytes(store.url)  # the file and its write-ahead log
     store.vacuum()
-    if store_files(store.url):  # SQLite rewrites the file; PostgreSQL marks the room reusable
-        assert size() < before - 1_500_000
+    if before is not None:  # SQLite rewrites the file; PostgreSQL marks the room reusable
+        assert store_bytes(store.url) < before - 1_500_000
     assert [r.name for r in store.list_runs()] == ["kept"]
     assert store.load_checkpoint(store.latest_checkpoint(kept.id)) == blob("kept", 50_000)
     assert new_run(store).id == gone.id + 1  # ids still never come back

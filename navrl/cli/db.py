@@ -7,6 +7,7 @@ import typer
 from navrl.cli.app import (
     JsonOpt,
     StoreOpt,
+    _open_store,
     app,
     console,
     print_json,
@@ -60,22 +61,17 @@ def db_current(store: StoreOpt = None, as_json: JsonOpt = False) -> None:
 def db_vacuum(store: StoreOpt = None) -> None:
     """Give the room of deleted runs back to the disk (SQLite rewrites the file: it needs free
     room up to the store's size while it runs)."""
-    from navrl.runs import open_store
     from navrl.store import display_url
-    from navrl.store.urls import store_files
+    from navrl.store.urls import store_bytes
 
-    def size() -> int:
-        return sum(f.stat().st_size for f in store_files(st.url) if f.exists())
-
-    with user_errors(), open_store(store) as st:
-        before = size()
+    with user_errors(), _open_store(store) as st:
+        before = store_bytes(st.url)
         st.vacuum()
-        after = size()
+        after = store_bytes(st.url)
     where = display_url(st.url)
-    if store_files(st.url):
-        message = f"{where}: {before / 1e6:.1f} MB → {after / 1e6:.1f} MB"
-    else:
-        message = f"{where}: vacuumed"
+    message = (
+        f"{where}: vacuumed" if before is None else f"{where}: {before / 1e6:.1f} MB → {after / 1e6:.1f} MB"
+    )
     console.print(message, highlight=False, soft_wrap=True, markup=False)
 
 

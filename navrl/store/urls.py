@@ -88,6 +88,13 @@ def store_files(url: str) -> list[Path]:
     return [db, *(db.with_name(db.name + suffix) for suffix in SQLITE_COMPANIONS)]
 
 
+def store_bytes(url: str) -> int | None:
+    """The bytes a SQLite store takes on disk, its companions included; None for an in-memory
+    database or another kind of database."""
+    files = store_files(url)
+    return sum(f.stat().st_size for f in files if f.exists()) if files else None
+
+
 def read_only_url(url: str) -> str:
     """``url``, or for a store file that nobody has open in a folder this process may not
     write (a read-only mount, another user's results) a URL that reads it as it is.
