@@ -227,9 +227,10 @@ def _checked_nav(cfg):
 def _checked_sim(sim, mirror: bool) -> dict[str, Any]:
     """Check one navigation task (its worlds exist and fit the task; its mirror, when the run
     learns from mirror images); the settings that make its world files' paths absolute."""
+    from navrl.config import file_sha256
     from navrl.sim.robot import mirror_symmetry
     from navrl.sim.task import check_room, check_task_fits
-    from navrl.sim.worlds import WORLDS, file_sha256, get_world
+    from navrl.sim.worlds import WORLDS, get_world
 
     mix = sim.mix
     named: dict[str, str] = {}

@@ -32,7 +32,6 @@ Shape suffixes: B batch, O observation size, A discrete actions.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,7 +42,7 @@ from torch import nn
 
 from navrl import __version__
 from navrl.checkpoints import load_policy, policy_checkpoint, run_config
-from navrl.config import RunConfig
+from navrl.config import RunConfig, file_sha256
 from navrl.errors import NavrlError
 from navrl.export.formats import ONNX_OPSET, load_exported, write_onnx, write_torch, write_torchscript
 from navrl.export.heads import (
@@ -121,14 +120,6 @@ def default_output(run_name: str, step: int, fmt: str) -> Path:
 def sidecar_path(path: PathLike) -> Path:
     """``FILE.json`` beside ``FILE``."""
     return Path(f"{path}.json")
-
-
-def file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _io_spec(algo: str, spec: CommandSpec) -> tuple[list[dict], list[dict]]:

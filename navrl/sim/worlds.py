@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from navrl.config import from_dict, unique_keys
+from navrl.config import file_sha256, from_dict, unique_keys
 from navrl.errors import ConfigError, NavrlError, require
 
 WALL_THICKNESS_M = 0.1
@@ -433,13 +433,6 @@ def load_world_file(path: str | Path) -> World:
         raise NavrlError(f"world file '{p}' must hold a table of settings, got {type(data).__name__}")
     data.setdefault("name", p.stem)
     return world_from_dict(data, source=str(p))
-
-
-def file_sha256(path: str | Path) -> str:
-    """The sha256 of a world file's bytes."""
-    import hashlib
-
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def check_world_files(files: tuple[tuple[str, str], ...]) -> None:
