@@ -236,6 +236,35 @@ def unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     return data
 
 
+def read_settings_file(path: Path, what: str) -> dict[str, Any]:
+    """The table a settings file holds: JSON when its name ends in ``.json`` (any case), else
+    TOML; a byte-order mark is skipped, a JSON key given twice and a file nested too deeply to
+    be settings are refused. Every failure is one NavrlError that names ``what`` and the file."""
+    import json
+
+    from navrl.errors import NavrlError
+
+    text = ""
+    try:
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark, as some editors write, is skipped
+        as_json = path.suffix.lower() == ".json"
+        data = json.loads(text, object_pairs_hook=unique_keys) if as_json else tomllib.loads(text)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise NavrlError(f"cannot read {what} '{path}': {exc}") from None
+    except RecursionError:
+        raise NavrlError(f"{what} '{path}' is nested too deeply to be settings") from None
+    except json.JSONDecodeError as exc:
+        raise NavrlError(f"{what} '{path}' is not valid JSON: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        hint = " (a JSON file must be named *.json)" if text.lstrip().startswith("{") else ""
+        raise NavrlError(f"{what} '{path}' is not valid TOML: {exc}{hint}") from None
+    except ValueError as exc:  # unique_keys: a JSON key given twice
+        raise NavrlError(f"{what} '{path}' is not valid settings: {exc}") from None
+    if not isinstance(data, dict):
+        raise NavrlError(f"{what} '{path}' must hold a table of settings, got {type(data).__name__}")
+    return data
+
+
 def parse_value(text: str) -> Any:
     """A ``--set`` value: a TOML literal (``24``, ``0.5``, ``true``, ``[1, 2]``) or a bare string."""
     try:
@@ -1623,8 +1652,6 @@ def shipped_configs() -> list[str]:
 def load_config_file(path: str) -> dict[str, Any]:
     """The settings in a config file: TOML (nested tables, e.g. ``[sim.lidar]``), or JSON
     (one object of objects) when the name ends in ``.json``."""
-    import json
-
     from navrl.errors import NavrlError
 
     p = Path(path)
@@ -1635,24 +1662,7 @@ def load_config_file(path: str) -> dict[str, Any]:
     if not p.is_file():
         shipped = ", ".join(shipped_configs())
         raise NavrlError(f"config file '{p}' does not exist (navrl ships: {shipped})")
-    as_json = p.suffix.lower() == ".json"
-    try:
-        text = p.read_text(encoding="utf-8-sig")  # a byte-order mark, as some editors write, is skipped
-        data = json.loads(text, object_pairs_hook=unique_keys) if as_json else tomllib.loads(text)
-    except (OSError, UnicodeDecodeError) as exc:
-        raise NavrlError(f"cannot read config file '{p}': {exc}") from None
-    except RecursionError:
-        raise NavrlError(f"config file '{p}' is nested too deeply to be settings") from None
-    except json.JSONDecodeError as exc:
-        raise NavrlError(f"config file '{p}' is not valid JSON: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        hint = " (a JSON file must be named *.json)" if text.lstrip().startswith("{") else ""
-        raise NavrlError(f"config file '{p}' is not valid TOML: {exc}{hint}") from None
-    except ValueError as exc:  # unique_keys: a JSON key given twice
-        raise NavrlError(f"config file '{p}' is not valid settings: {exc}") from None
-    if not isinstance(data, dict):
-        raise NavrlError(f"config file '{p}' must hold a table of settings, not {type(data).__name__}")
-    return data
+    return read_settings_file(p, "config file")
 
 
 def build_run_config(

@@ -326,11 +326,11 @@ def _stopped_by_a_full_disk(trainer: Trainer, exc: StoreFullError) -> NavrlError
     note = f"stopped at step {step:,}: the store's disk was full"
     with suppress(NavrlError):
         store.update_run(run.id, notes=f"{run.notes}\n{note}" if run.notes else note)
-    with suppress(NavrlError):
-        store.update_status(run.id, "interrupted")
     latest = None
     with suppress(NavrlError):
         latest = store.latest_checkpoint(run.id)
+    with suppress(NavrlError):  # steps_done: where resume goes on (the disk may have filled just after a save)
+        store.update_status(run.id, "interrupted", steps_done=0 if latest is None else latest.step)
     kept = "no checkpoint was saved" if latest is None else f"its last checkpoint is at step {latest.step:,}"
     return NavrlError(
         f"{exc}. Run {run.id} ({run.name}) stopped at step {step:,}; {kept}: once there is room, "

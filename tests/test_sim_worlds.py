@@ -147,7 +147,7 @@ def test_world_file_toml_and_json_round_trip(tmp_path: Path) -> None:
         ("size_m = [5.0, 4.0]\nboxes = [{ center_m = [0, 0], size_m = [0, 1] }]\n", "boxes[0].size_m"),
         ("size_m = [5.0, 4.0]\ncylinders = [{ center_m = [0, 0] }]\n", "radius_m"),
         ("size_m = [5.0, 4.0]\nwalls = 3\n", "unknown setting 'walls'"),
-        ("size_m = [5.0, \n", "cannot read world file"),
+        ("size_m = [5.0, \n", "is not valid TOML"),
     ],
 )
 def test_bad_world_files_say_what_is_wrong(tmp_path: Path, text: str, message: str) -> None:

@@ -439,6 +439,7 @@ def test_a_disk_that_fills_mid_run_interrupts_it_and_resume_continues(tmp_path: 
         with Store.open(db) as store:
             run = store.get_run("r")
             assert run.status == "interrupted" and "the store's disk was full" in run.notes
+            assert run.steps_done == store.latest_checkpoint(run.id).step  # where resume goes on
         code, out = cli("resume", "r", "--store", db)
         assert code == 0, out
         with Store.open(db) as store:

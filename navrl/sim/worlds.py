@@ -24,17 +24,15 @@ nearest wall or obstacle, the basis for sampling start and goal poses in reachab
 from __future__ import annotations
 
 import functools
-import json
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from navrl.config import file_sha256, from_dict, unique_keys
+from navrl.config import file_sha256, from_dict, read_settings_file
 from navrl.errors import ConfigError, NavrlError, require
 
 WALL_THICKNESS_M = 0.1
@@ -418,19 +416,7 @@ def load_world_file(path: str | Path) -> World:
     p = Path(path)
     if not p.is_file():
         raise NavrlError(f"world file '{p}' does not exist")
-    try:
-        text = p.read_text(encoding="utf-8-sig")  # a byte-order mark is skipped
-        data = (
-            json.loads(text, object_pairs_hook=unique_keys)
-            if p.suffix.lower() == ".json"
-            else tomllib.loads(text)
-        )
-    except (OSError, ValueError) as exc:  # JSONDecodeError and TOMLDecodeError are ValueErrors
-        raise NavrlError(f"cannot read world file '{p}': {exc}") from None
-    except RecursionError:
-        raise NavrlError(f"cannot read world file '{p}': nested too deeply") from None
-    if not isinstance(data, dict):
-        raise NavrlError(f"world file '{p}' must hold a table of settings, got {type(data).__name__}")
+    data = read_settings_file(p, "world file")
     data.setdefault("name", p.stem)
     return world_from_dict(data, source=str(p))
 
