@@ -329,7 +329,9 @@ def _stopped_by_a_full_disk(trainer: Trainer, exc: StoreFullError) -> NavrlError
     latest = None
     with suppress(NavrlError):
         latest = store.latest_checkpoint(run.id)
-    with suppress(NavrlError):  # steps_done: where resume goes on (the disk may have filled just after a save)
+    with suppress(
+        NavrlError
+    ):  # steps_done: where resume goes on (the disk may have filled just after a save)
         store.update_status(run.id, "interrupted", steps_done=0 if latest is None else latest.step)
     kept = "no checkpoint was saved" if latest is None else f"its last checkpoint is at step {latest.step:,}"
     return NavrlError(

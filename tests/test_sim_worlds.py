@@ -92,6 +92,22 @@ def test_clearance_grid_is_the_exact_signed_distance() -> None:
     assert grid[j, i] == pytest.approx(math.hypot(xs[i] + 1, ys[j] + 1) - 0.5, abs=1e-9)
 
 
+@pytest.mark.parametrize("name", ["maze", "warehouse", "pillars"])
+def test_a_clearance_grid_with_a_reach_is_exact_below_it(name: str) -> None:
+    world = get_world(name)
+    rng = np.random.default_rng(5)
+    boxes = [*world.walls, *world.boxes]  # and turned boxes, one reaching off the grid, and cylinders
+    boxes += [Box((float(x), float(y)), (0.9, 0.3), float(yaw)) for x, y, yaw in rng.uniform(-3, 3, (6, 3))]
+    boxes.append(Box((world.size_m[0] / 2 + 0.2, 0.0), (1.0, 0.5), 0.4))
+    cylinders = [*world.cylinders, Cylinder((0.3, -0.2), 0.25), Cylinder((-world.size_m[0], 0.0), 0.3)]
+    exact = clearance_grid(world, boxes, cylinders)
+    windowed = clearance_grid(world, boxes, cylinders, reach_m=0.4)
+    near = exact < 0.4
+    assert near.any() and (~near).any()
+    np.testing.assert_array_equal(windowed[near], exact[near])
+    assert np.all(windowed[~near] >= 0.4)
+
+
 def test_layout_clearance_matches_the_exact_grid_below_its_reach() -> None:
     world = get_world("warehouse")
     rng = np.random.default_rng(3)

@@ -119,7 +119,7 @@ class NavSim:
         self._fixed_space = []
         for world in self.worlds:
             fixed_boxes, fixed_cylinders = [*world.walls, *world.boxes], list(world.cylinders)
-            clearance = clearance_grid(world, fixed_boxes, fixed_cylinders)
+            clearance = clearance_grid(world, fixed_boxes, fixed_cylinders, self._clearance_reach_m)
             self._fixed_clearance.append(clearance)
             self._fixed_space.append(free_space(clearance, world, robot.radius_m, task.clearance_m))
         reward_cfg = config.reward

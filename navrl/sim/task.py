@@ -127,8 +127,8 @@ def check_room(config: SimConfig, world: World, *, layouts: int = 20) -> None:
     from navrl.sim.worlds import clearance_grid, draw_layout, with_layout_clearance
 
     robot, task = config.robot, config.task
-    fixed = clearance_grid(world, [*world.walls, *world.boxes], list(world.cylinders))
     reach = robot.radius_m + task.clearance_m + GRID_RESOLUTION_M
+    fixed = clearance_grid(world, [*world.walls, *world.boxes], list(world.cylinders), reach)
     rng = np.random.default_rng(0)
     for _ in range(layouts if world.n_random else 1):
         layout = draw_layout(world, rng)

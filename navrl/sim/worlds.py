@@ -241,19 +241,44 @@ def _box_sdf(px, py, cx, cy, yaw, hx, hy):
     return np.sqrt(qx * qx + qy * qy) + inside  # sqrt beats np.hypot 3x here
 
 
-def clearance_grid(world: World, boxes: list[Box], cylinders: list[Cylinder]) -> np.ndarray:
+def clearance_grid(
+    world: World, boxes: list[Box], cylinders: list[Cylinder], reach_m: float | None = None
+) -> np.ndarray:
     """(H, W) distance from each cell centre to the nearest surface of the given shapes (m).
 
     Exact signed distance (negative inside a shape), the minimum over shapes; inf if none.
+    With ``reach_m`` each shape's distance is computed only in its bounding rectangle grown
+    by ``reach_m``, so a cell farther than that from every shape keeps inf: exact where the
+    result is below ``reach_m``, which is all callers that compare it with smaller
+    thresholds need, and a world of thousands of obstacles costs their windows, not
+    thousands of whole-grid passes.
     """
     xs, ys = grid_centers(world)
-    px, py = xs[None, :], ys[:, None]
     dist = np.full((len(ys), len(xs)), np.inf)
+
+    def window(x0: float, x1: float, y0: float, y1: float) -> tuple[slice, slice] | None:
+        """The rows and columns of the cells within x0..x1, y0..y1 grown by more than ``reach_m``."""
+        if reach_m is None:
+            return slice(None), slice(None)
+        grow = reach_m + GRID_RESOLUTION_M  # a cell more: a distance that rounds to just below reach_m
+        i0, i1 = np.searchsorted(xs, [x0 - grow, x1 + grow])
+        j0, j1 = np.searchsorted(ys, [y0 - grow, y1 + grow])
+        return (slice(j0, j1), slice(i0, i1)) if i0 < i1 and j0 < j1 else None  # None: off the grid
+
     for b in boxes:
-        d = _box_sdf(px, py, b.center_m[0], b.center_m[1], b.yaw_rad, b.size_m[0] / 2, b.size_m[1] / 2)
-        np.minimum(dist, d, out=dist)
+        (cx, cy), hx, hy = b.center_m, b.size_m[0] / 2, b.size_m[1] / 2
+        c, s = abs(math.cos(b.yaw_rad)), abs(math.sin(b.yaw_rad))
+        ex, ey = c * hx + s * hy, s * hx + c * hy  # the half sides of its axis-aligned bounding box
+        if (cells := window(cx - ex, cx + ex, cy - ey, cy + ey)) is not None:
+            rows, cols = cells
+            view = dist[rows, cols]
+            np.minimum(view, _box_sdf(xs[None, cols], ys[rows, None], cx, cy, b.yaw_rad, hx, hy), out=view)
     for cyl in cylinders:
-        np.minimum(dist, np.hypot(px - cyl.center_m[0], py - cyl.center_m[1]) - cyl.radius_m, out=dist)
+        (cx, cy), r = cyl.center_m, cyl.radius_m
+        if (cells := window(cx - r, cx + r, cy - r, cy + r)) is not None:
+            rows, cols = cells
+            view = dist[rows, cols]
+            np.minimum(view, np.hypot(xs[None, cols] - cx, ys[rows, None] - cy) - r, out=view)
     return dist
 
 
