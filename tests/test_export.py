@@ -30,6 +30,7 @@ pytestmark = pytest.mark.filterwarnings("ignore:`torch\\.jit:DeprecationWarning"
 
 RUNS = {"dqn": "dq", "td3": "td"}
 SWINGUP_RUNS = {"dqn": "swing-dq", "td3": "swing-td"}
+HISTORY_RUNS = {"dqn": "hist-dq", "td3": "hist-td"}
 SUFFIX = {"onnx": ".onnx", "torchscript": ".pt", "state-dict": ".pth"}
 V_MAX_MPS, OMEGA_MAX_RADPS = 0.5, 2.0  # the defaults of sim.robot
 
@@ -46,6 +47,10 @@ def db(tmp_path_factory: pytest.TempPathFactory) -> str:
         stored_run(url, algo=algo, steps=400, config=config, name=name)
     for algo, name in SWINGUP_RUNS.items():
         stored_run(url, algo=algo, steps=400, name=name, env="swingup", overrides=["train.eval_episodes=1"])
+    for algo, name in HISTORY_RUNS.items():
+        stored_run(
+            url, algo=algo, steps=400, config=config, name=name, overrides=["sim.observation.history=3"]
+        )
     assert cli("create", "--name", "untrained", "--store", url)[0] == 0
     return url
 
@@ -119,12 +124,13 @@ def run_exported(path: Path, fmt: str, algo: str, obs: np.ndarray) -> dict[str, 
     return {name: out.numpy() for name, out in zip(names, outputs, strict=True)}
 
 
+@pytest.mark.parametrize("history", [1, 3])
 @pytest.mark.parametrize("fmt", ["onnx", "torchscript", "state-dict"])
 @pytest.mark.parametrize("algo", ["dqn", "td3"])
 def test_export_matches_the_policy_and_the_env_action_map(
-    db: str, tmp_path: Path, algo: str, fmt: str
+    db: str, tmp_path: Path, algo: str, fmt: str, history: int
 ) -> None:
-    name = RUNS[algo]
+    name = RUNS[algo] if history == 1 else HISTORY_RUNS[algo]
     path = tmp_path / f"nav{SUFFIX[fmt]}"
     code, out = cli("export", "checkpoint", name, "--format", fmt, "-o", str(path), "--store", db)
     assert code == 0, out
@@ -185,13 +191,35 @@ def test_export_matches_the_policy_and_the_env_action_map(
     assert 0 <= sidecar["parity"]["max_abs_command_diff"] <= 1e-5
     assert "+inf -> 1.0" in sidecar["invalid_input"]["lidar"]
     assert "[0, 0]" in sidecar["invalid_input"]["command"]
-    check_invalid_inputs(lambda o: run_exported(path, fmt, algo, o), obs, layout["fields"]["lidar"])
+    assert layout["history"] == history and layout["size"] == history * layout["frame_size"]
+    check_invalid_inputs(  # with history the scan of every frame
+        lambda o: run_exported(path, fmt, algo, o),
+        obs,
+        layout["fields"]["lidar"],
+        frames=history,
+        frame_size=layout["frame_size"],
+    )
 
 
-def check_invalid_inputs(run, obs: np.ndarray, lidar: list[int]) -> None:
-    """What a laser driver reports beside the env's ranges: inf for no return, NaN for invalid."""
+def check_invalid_inputs(
+    run, obs: np.ndarray, lidar: list[int], frames: int = 1, frame_size: int = 0
+) -> None:
+    """What a laser driver reports beside the env's ranges: inf for no return, NaN for invalid;
+    with frame history in the scan of each of ``frames`` frames (``frame_size`` values apart)."""
     start, stop = lidar
     base = obs[:6].copy()
+    for j in range(1, frames):  # an older frame's scan alone: cleaned as the newest one is
+        offset = j * frame_size
+
+        def older(values: float, offset: int = offset) -> np.ndarray:
+            out = base.copy()
+            out[:, offset + start : offset + stop] = values
+            return out
+
+        for bad, good in ((np.inf, 1.0), (np.nan, 0.0), (-np.inf, 0.0), (7.5, 1.0), (-2.0, 0.0)):
+            got, want = run(older(bad)), run(older(good))
+            for name in got:
+                np.testing.assert_array_equal(got[name], want[name], err_msg=f"frame {j}: {bad}, {name}")
 
     def with_lidar(values: float | np.ndarray) -> np.ndarray:
         out = base.copy()
@@ -298,6 +326,7 @@ def test_a_state_dict_file_of_an_earlier_version_still_loads(db: str, tmp_path: 
         )
         payload = torch.load(path, weights_only=True)
         old = {k: v for k, v in payload.items() if k not in ("command_names", "centre", "half_range")}
+        old["lidar"] = payload["lidar"][0]  # one [start, stop]: the scan of the newest frame
         if algo == "dqn":
             old["state_dict"] = {
                 ("table_A2" if k == "table_AC" else k): v for k, v in payload["state_dict"].items()

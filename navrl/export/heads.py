@@ -30,19 +30,25 @@ CONTINUOUS_OUTPUTS = ("command", "action")
 LIDAR_INVALID_INPUT = (
     "inside the model, before the network: NaN -> 0.0 (an invalid beam: an obstacle at zero range, "
     "the conservative reading), +inf -> 1.0 (no return: max range), -inf -> 0.0, then every lidar "
-    "slot clamped to [0, 1], the env's own range; the other features are used as given"
+    "slot (of every frame, with frame history) clamped to [0, 1], the env's own range; the other "
+    "features are used as given"
 )
 
 
-def sanitise_lidar(obs_BO: torch.Tensor, lidar: tuple[int, int]) -> torch.Tensor:
-    """obs_BO with the lidar slots ``lidar`` = (start, stop) finite and in [0, 1] (see
-    :data:`LIDAR_INVALID_INPUT`); env observations, finite and in range, pass unchanged."""
-    start, stop = lidar
-    if start == stop:  # no lidar (the swing-up)
+def sanitise_lidar(obs_BO: torch.Tensor, lidar: tuple[tuple[int, int], ...]) -> torch.Tensor:
+    """obs_BO with the lidar slots of every frame, ``lidar`` = ((start, stop), ...) in order,
+    finite and in [0, 1] (see :data:`LIDAR_INVALID_INPUT`); env observations, finite and in
+    range, pass unchanged. With frame history every stacked scan is cleaned, not only the
+    newest: a robot that stacks raw laser frames feeds inf beams into the older ones too."""
+    if not lidar:  # no lidar (the swing-up)
         return obs_BO
-    ranges_BL = obs_BO[:, start:stop]
-    ranges_BL = torch.where(torch.isnan(ranges_BL), torch.zeros_like(ranges_BL), ranges_BL)
-    parts = [obs_BO[:, :start], ranges_BL.clamp(0.0, 1.0), obs_BO[:, stop:]]
+    parts, done = [], 0
+    for start, stop in lidar:
+        ranges_BL = obs_BO[:, start:stop]
+        ranges_BL = torch.where(torch.isnan(ranges_BL), torch.zeros_like(ranges_BL), ranges_BL)
+        parts += [obs_BO[:, done:start], ranges_BL.clamp(0.0, 1.0)]
+        done = stop
+    parts.append(obs_BO[:, done:])
     return torch.cat([p for p in parts if p.shape[1] > 0], dim=1)  # the widths are constants
 
 
@@ -56,7 +62,9 @@ def _stop_where_nan(output_BX: torch.Tensor, command_BC: torch.Tensor) -> torch.
 class DiscreteCommandPolicy(nn.Module):
     """obs_BO -> (command_BC, action_B, q_values_BA): the greedy action and its row of the table."""
 
-    def __init__(self, q_net: nn.Module, table_AC: torch.Tensor, *, lidar: tuple[int, int]) -> None:
+    def __init__(
+        self, q_net: nn.Module, table_AC: torch.Tensor, *, lidar: tuple[tuple[int, int], ...]
+    ) -> None:
         super().__init__()
         self.q_net = q_net
         self.lidar = lidar
@@ -73,7 +81,12 @@ class ContinuousCommandPolicy(nn.Module):
     ``centre_C + clip(action, -1, 1) * half_range_C`` (see :class:`~navrl.export.tasks.CommandSpec`)."""
 
     def __init__(
-        self, actor: nn.Module, *, lidar: tuple[int, int], centre_C: torch.Tensor, half_range_C: torch.Tensor
+        self,
+        actor: nn.Module,
+        *,
+        lidar: tuple[tuple[int, int], ...],
+        centre_C: torch.Tensor,
+        half_range_C: torch.Tensor,
     ) -> None:
         super().__init__()
         self.actor = actor
@@ -121,7 +134,7 @@ def state_dict_payload(module: nn.Module, cfg: RunConfig, spec: CommandSpec) -> 
         "format": STATE_DICT_FORMAT,
         "algo": cfg.algo,
         "obs_size": spec.obs_size,
-        "lidar": list(spec.lidar),
+        "lidar": [list(frame) for frame in spec.lidar],
         "command_names": list(spec.names),
         "input_name": INPUT_NAME,
         "output_names": list(output_names(cfg.algo)),
@@ -150,14 +163,22 @@ def _continuous_scaling(payload: dict[str, Any]) -> tuple[torch.Tensor, torch.Te
     return torch.tensor([(v_min + v_max) / 2, 0.0]), torch.tensor([(v_max - v_min) / 2, omega])
 
 
+def _lidar_slots(stored: list) -> tuple[tuple[int, int], ...]:
+    """The lidar slots a state-dict file names: a list of [start, stop] per frame; files of
+    earlier navrl versions held one [start, stop] (the newest frame; [0, 0]: none), and files
+    written before navrl sanitised the lidar none."""
+    if len(stored) == 2 and all(isinstance(v, int) for v in stored):
+        stored = [stored] if stored[0] != stored[1] else []
+    return tuple((int(start), int(stop)) for start, stop in stored)
+
+
 def policy_from_state_dict(payload: dict[str, Any]) -> nn.Module:
     """Rebuild the exported module from a state-dict file's contents (``torch.load(weights_only=True)``)."""
     if payload.get("format") != STATE_DICT_FORMAT:
         raise NavrlError(f"not a navrl state-dict export (format {payload.get('format')!r})")
     network = from_dict(NetworkConfig, payload["network"])
     obs_size = int(payload["obs_size"])
-    start, stop = payload.get("lidar", (0, 0))  # files written before navrl sanitised the lidar: none
-    lidar = (int(start), int(stop))
+    lidar = _lidar_slots(payload.get("lidar", []))
     command_size = len(payload.get("command_names", ("v_mps", "omega_radps")))
     state_dict = dict(payload["state_dict"])
     module: nn.Module

@@ -34,8 +34,8 @@ class CommandSpec:
     """The command's components, units in the name (``v_mps``, ``force_n``)."""
     meaning: str
     obs_size: int
-    lidar: tuple[int, int]
-    """(start, stop) of the observation's lidar slots; (0, 0): none."""
+    lidar: tuple[tuple[int, int], ...]
+    """(start, stop) of the lidar slots of each frame of the observation, in order; (): none."""
     table_AC: np.ndarray
     """The discrete actions' commands, in physical units."""
     centre_C: np.ndarray
@@ -103,7 +103,10 @@ def nav_spec(cfg: RunConfig, sim) -> CommandSpec:
         names=("v_mps", "omega_radps"),
         meaning=NAV_COMMAND_MEANING,
         obs_size=layout.size,
-        lidar=(layout.lidar.start, layout.lidar.stop),
+        lidar=tuple(
+            (layout.frame(j).start + layout.lidar.start, layout.frame(j).start + layout.lidar.stop)
+            for j in range(layout.history)
+        ),
         table_AC=np.asarray(actions.table(), dtype=np.float64).reshape(-1, 2),
         centre_C=np.array([(actions.v_min + actions.v_max) / 2, 0.0]),
         half_range_C=np.array([(actions.v_max - actions.v_min) / 2, actions.w_max]),
@@ -130,7 +133,7 @@ def swingup_spec(cfg: RunConfig, sim) -> CommandSpec:
         names=("force_n",),
         meaning=FORCE_COMMAND_MEANING,
         obs_size=OBS_SIZE,
-        lidar=(0, 0),
+        lidar=(),
         table_AC=np.asarray(sim.forces, dtype=np.float64).reshape(-1, 1),
         centre_C=np.array([0.0]),
         half_range_C=np.array([force]),
