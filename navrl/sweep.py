@@ -39,6 +39,7 @@ from typing import Any
 from navrl.errors import NavrlError, first_line
 from navrl.stopping import StopFlag, stop_on_signals
 from navrl.store import Run, Store, Sweep, SweepTrial
+from navrl.store.transactions import OUTAGE_S
 
 SEARCHES = ("grid", "random", "optuna")
 #: What a trial is scored by: the best value of this metric in its run (higher is better).
@@ -577,7 +578,7 @@ def run_trial(
         os.sched_setaffinity(0, cores)
     from navrl.store.errors import StoreError
 
-    with Store.open(store_url) as store:
+    with Store.open(store_url, wait_for_server_s=OUTAGE_S) as store:  # a server restarting: wait
         store.record_trial_attempt(sweep, point, seed)
         try:
             if not _train_trial(store, run_id, test_episodes, SweepStop(store, sweep)):

@@ -20,6 +20,7 @@ import sqlite3
 import subprocess
 import sys
 import textwrap
+import time
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -1212,3 +1213,62 @@ def test_vacuum_gives_a_deleted_runs_room_back_and_keeps_the_rest(store):
     assert [r.name for r in store.list_runs()] == ["kept"]
     assert store.load_checkpoint(store.latest_checkpoint(kept.id)) == blob("kept", 50_000)
     assert new_run(store).id == gone.id + 1  # ids still never come back
+
+
+# ---------------------------------------------------------------------------------------
+# A database server out of reach
+# ---------------------------------------------------------------------------------------
+
+
+def test_a_dropped_server_connection_is_tried_again_and_nothing_is_lost_or_doubled(tmp_path: Path):
+    """The server drops every connection of the store for a while (as a restart does): each
+    write waits it out and is stored exactly once."""
+    import threading
+
+    with backend_url("postgresql", tmp_path) as url, Store.open(url) as store:
+        run = new_run(store)
+        database = sqlalchemy.engine.make_url(url).database
+        admin = sqlalchemy.create_engine(url, isolation_level="AUTOCOMMIT")
+        dropping = threading.Event()
+
+        def drop_connections() -> None:
+            with admin.connect() as connection:
+                while not dropping.is_set():
+                    connection.exec_driver_sql(
+                        "SELECT pg_terminate_backend(pid) FROM pg_stat_activity "
+                        f"WHERE datname = '{database}' AND pid <> pg_backend_pid()"
+                    )
+                    time.sleep(0.02)
+
+        killer = threading.Thread(target=drop_connections)
+        killer.start()
+        try:
+            for step in range(40):
+                store.log_metrics(run.id, [("train/x", step, float(step))])
+        finally:
+            dropping.set()
+            killer.join()
+            admin.dispose()
+        series = store.metric_history(run.id, "train/x")
+        assert list(series.steps) == list(range(40)) and list(series.values) == [float(s) for s in range(40)]
+
+
+def test_a_server_that_stays_away_ends_in_one_line_after_the_outage_limit(monkeypatch, tmp_path: Path):
+    """Tried again while the outage lasts, then one error that says what happened."""
+    import psycopg
+
+    from navrl.store import StoreUnreachableError
+
+    with backend_url("sqlite", tmp_path) as url, Store.open(url) as store:
+        calls = []
+
+        def gone(session):
+            calls.append(time.monotonic())
+            orig = psycopg.errors.AdminShutdown("terminating connection due to administrator command")
+            raise sqlalchemy.exc.OperationalError("SELECT 1", {}, orig)
+
+        monkeypatch.setattr(store._transactions, "_outage_s", 1.0)
+        with pytest.raises(StoreUnreachableError, match=r"cannot be reached .*gave up after \d+ s") as info:
+            store._transactions.run(gone, write=False)
+        assert len(calls) >= 2 and calls[-1] - calls[0] >= 1.0
+        assert "\n" not in str(info.value)

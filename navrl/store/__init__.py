@@ -27,6 +27,7 @@ from navrl.store.errors import (
     StoreError,
     StoreFullError,
     StoreOpenError,
+    StoreUnreachableError,
     StoreValueError,
 )
 from navrl.store.lease import LEASE_RENEW_S, LEASE_TIMEOUT_S
@@ -74,6 +75,7 @@ __all__ = [
     "StoreError",
     "StoreFullError",
     "StoreOpenError",
+    "StoreUnreachableError",
     "StoreValueError",
     "Sweep",
     "SweepNotFoundError",

@@ -9,10 +9,24 @@ from typing import Any
 import sqlalchemy as sa
 from sqlalchemy import event
 from sqlalchemy.engine import Connection, Engine, make_url
-from sqlalchemy.exc import ArgumentError, DBAPIError, IntegrityError, NoSuchModuleError, SQLAlchemyError
+from sqlalchemy.exc import (
+    ArgumentError,
+    DBAPIError,
+    IntegrityError,
+    NoSuchModuleError,
+    OperationalError,
+    SQLAlchemyError,
+)
 
 from navrl.errors import first_line
-from navrl.store.errors import StoreBusyError, StoreConflictError, StoreError, StoreFullError, StoreOpenError
+from navrl.store.errors import (
+    StoreBusyError,
+    StoreConflictError,
+    StoreError,
+    StoreFullError,
+    StoreOpenError,
+    StoreUnreachableError,
+)
 from navrl.store.urls import STORE_ENV, display_url, is_sqlite, read_only_url, sqlite_path
 
 #: Connection execution option that marks a write transaction (BEGIN IMMEDIATE on SQLite).
@@ -128,6 +142,25 @@ def _full(orig: BaseException) -> bool:
     return _driver_says(orig, (_SQLITE_FULL,), _FULL_SQLSTATES, "No space left on device")
 
 
+#: SQLSTATEs of a server out of reach: a connection exception (class 08), or the server shutting
+#: down or not yet accepting connections (admin_shutdown, crash_shutdown, cannot_connect_now).
+_SERVER_GONE_SQLSTATES = frozenset({"57P01", "57P02", "57P03"})
+
+
+def _unreachable(exc: DBAPIError) -> bool:
+    """Whether ``exc`` means the database server could not be reached or dropped the connection
+    (a restart, a network cut) — never so for SQLite, whose file is local."""
+    if getattr(exc.orig, "sqlite_errorcode", None) is not None:
+        return False
+    if exc.connection_invalidated:  # SQLAlchemy's verdict: the connection is gone
+        return True
+    state = getattr(exc.orig, "sqlstate", None) or getattr(exc.orig, "pgcode", None)
+    if state:
+        return state.startswith("08") or state in _SERVER_GONE_SQLSTATES
+    # A client-side failure to connect has no SQLSTATE ("connection failed: … refused").
+    return isinstance(exc, OperationalError) and "connection" in str(exc.orig).lower()
+
+
 def _is_transient(exc: DBAPIError) -> bool:
     """Whether ``exc`` means "another transaction holds a lock; try again"."""
     return _locked(exc.orig)
@@ -140,6 +173,11 @@ def _translate(exc: SQLAlchemyError, url: str) -> StoreError:
         reason = first_line(exc.orig) or type(exc.orig).__name__
         if _is_transient(exc):
             return StoreBusyError(f"store {where} is locked by another process ({reason})")
+        if _unreachable(exc):
+            return StoreUnreachableError(
+                f"store {where}: the database server cannot be reached ({reason}); check that it "
+                "runs and answers at this URL"
+            )
         if _full(exc.orig):
             return StoreFullError(
                 f"store {where}: the disk that holds it is full ({reason}); nothing of this write was "

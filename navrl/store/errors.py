@@ -21,6 +21,11 @@ class StoreBusyError(StoreError):
     """Another process held the write lock for longer than the store was willing to wait."""
 
 
+class StoreUnreachableError(StoreError):
+    """The database server did not answer, or dropped the connection (a restart, a network
+    cut): a unit of work is tried again while the outage lasts (see :class:`Store`)."""
+
+
 class StoreFullError(StoreError):
     """The disk (or the database server's) holding the store is full: nothing of the write was
     stored, and what was stored before is intact."""

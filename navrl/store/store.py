@@ -92,13 +92,18 @@ class Store:
         max_attempts: int = 8,
         backoff_s: float = 0.05,
         max_backoff_s: float = 2.0,
+        wait_for_server_s: float = 0.0,
     ) -> Self:
         """Open the store at ``url`` (resolved as :func:`resolve_store_url`).
 
         An empty database gets the current schema when ``create`` is true (a SQLite file is
         created on first use). A lock held by another process is waited for up to
         ``busy_timeout_s`` per try, and a write is tried ``max_attempts`` times with
-        exponential backoff from ``backoff_s`` up to ``max_backoff_s`` between tries.
+        exponential backoff from ``backoff_s`` up to ``max_backoff_s`` between tries. A
+        database server that does not answer fails the open at once (a wrong URL says so
+        now), or is waited for up to ``wait_for_server_s`` (a sweep's trial, while the server
+        restarts); once open, a unit of work is tried again for up to ``OUTAGE_S`` while the
+        server is out of reach.
         """
         url = resolve_store_url(url)
         if max_attempts < 1 or busy_timeout_s < 0 or backoff_s < 0 or max_backoff_s < backoff_s:
@@ -110,6 +115,7 @@ class Store:
             max_attempts=max_attempts,
             backoff_s=backoff_s,
             max_backoff_s=max_backoff_s,
+            wait_for_server_s=wait_for_server_s,
         )
         return cls(engine, url, max_attempts=max_attempts, backoff_s=backoff_s, max_backoff_s=max_backoff_s)
 

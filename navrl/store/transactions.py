@@ -21,12 +21,17 @@ from sqlalchemy.exc import DBAPIError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
 from navrl.store import models
-from navrl.store.engine import _WRITE, _create_engine, _is_transient, _open_error, _translate
-from navrl.store.errors import SchemaVersionError, StoreBusyError, StoreError
+from navrl.store.engine import _WRITE, _create_engine, _is_transient, _open_error, _translate, _unreachable
+from navrl.store.errors import SchemaVersionError, StoreBusyError, StoreError, StoreUnreachableError
 from navrl.store.schema import _migrate, _schema_status
 from navrl.store.urls import display_url
 
 T = TypeVar("T")
+
+OUTAGE_S = 120.0
+"""How long a unit of work is tried again while the database server is out of reach."""
+OUTAGE_BACKOFF_S = 0.5
+"""The first wait before trying again after the server did not answer."""
 
 
 def open_engine(
@@ -37,13 +42,18 @@ def open_engine(
     max_attempts: int,
     backoff_s: float,
     max_backoff_s: float,
+    wait_for_server_s: float = 0.0,
 ) -> Engine:
     """An engine on the store at ``url`` (already resolved) that holds the current schema, given
     to an empty database when ``create``; tried ``max_attempts`` times with backoff while
-    another process holds a lock (see :meth:`Store.open`)."""
+    another process holds a lock, and for up to ``wait_for_server_s`` while the database
+    server does not answer (see :meth:`Store.open`)."""
     delay = backoff_s
     jitter = random.Random(secrets.randbits(64))  # not the global generator (see Store._rng)
-    for attempt in range(1, max_attempts + 1):
+    first_try = time.monotonic()
+    attempt = 0
+    while True:
+        attempt += 1
         engine = _create_engine(url, busy_timeout_s=busy_timeout_s)
         try:
             with engine.connect() as connection:
@@ -63,6 +73,9 @@ def open_engine(
                 time.sleep(delay * (0.5 + jitter.random()))
                 delay = min(2 * delay, max_backoff_s)
                 continue
+            if _unreachable(exc) and time.monotonic() - first_try < wait_for_server_s:
+                time.sleep(OUTAGE_BACKOFF_S * (0.5 + jitter.random()))  # a server restarting
+                continue
             raise _open_error(exc, url) from None
         except SQLAlchemyError as exc:
             engine.dispose()
@@ -71,7 +84,6 @@ def open_engine(
             engine.dispose()
             raise
         return engine
-    raise AssertionError("unreachable")  # the loop returns or raises
 
 
 class Transactions:
@@ -87,12 +99,14 @@ class Transactions:
         backoff_s: float,
         max_backoff_s: float,
         rng: random.Random,
+        outage_s: float = OUTAGE_S,
     ):
         self.engine = engine
         self.url = url
         self._max_attempts = max_attempts
         self._backoff_s = backoff_s
         self._max_backoff_s = max_backoff_s
+        self._outage_s = outage_s
         self._rng = rng  # for the jitter between tries
         self._read_sessions = sessionmaker(engine, expire_on_commit=False)
         self._write_sessions = sessionmaker(
@@ -117,22 +131,36 @@ class Transactions:
             session.close()
 
     def run(self, work: Callable[[Session], T], *, write: bool) -> T:
-        """Run ``work`` in one transaction, again from the start while a lock is in the way."""
+        """Run ``work`` in one transaction, again from the start while a lock is in the way
+        (``max_attempts`` tries) or while the database server is out of reach (for up to
+        ``outage_s``: a restart or a short network cut does not stop a sweep's trials)."""
         delay = self._backoff_s
-        for attempt in range(1, self._max_attempts + 1):
+        attempt, outage_since = 0, None
+        while True:
+            attempt += 1
             try:
                 with self.session(write=write) as session:
                     return work(session)
             except StoreBusyError as exc:
-                if attempt == self._max_attempts:
+                if attempt >= self._max_attempts:
                     raise StoreBusyError(
                         f"{exc}; gave up after {attempt} tries. Another process is holding the store's "
                         "write lock: let it finish and try again, or open the store with a longer "
                         "busy_timeout_s"
                     ) from exc
+            except StoreUnreachableError as exc:
+                now = time.monotonic()
+                outage_since = now if outage_since is None else outage_since
+                if now - outage_since >= self._outage_s:
+                    raise StoreUnreachableError(
+                        f"{exc}; gave up after {now - outage_since:.0f} s of trying again"
+                    ) from exc
+                # A server restarts in seconds, not milliseconds: waits from 0.5 s, doubling to 5 s.
+                wait = min(OUTAGE_BACKOFF_S * 2 ** min(attempt - 1, 4), 10 * OUTAGE_BACKOFF_S)
+                time.sleep(wait * (0.5 + self._rng.random()))
+                continue
             time.sleep(delay * (0.5 + self._rng.random()))  # jitter: waiting writers do not retry in step
             delay = min(2 * delay, self._max_backoff_s)
-        raise AssertionError("unreachable")  # the loop returns or raises
 
     def check_writable(self, run_id: int) -> None:
         """Raise StoreError if the store cannot be written: rewrites run ``run_id``'s row with
