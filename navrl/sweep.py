@@ -257,20 +257,50 @@ def parse_variant(text: str) -> Variant:
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
-    """``1-5``, ``1,2,7`` or ``1-3,10``: the seeds, in order, each once."""
-    seeds: list[int] = []
+    """``1-5``, ``1,2,7`` or ``1-3,10``: the seeds, in order, each once (at most MAX_TRIALS)."""
+    seeds: dict[int, None] = {}  # insertion-ordered, each once
     for part in split_values(text):
         first, dash, last = part.partition("-")
         try:
-            span = range(int(first), int(last) + 1) if dash else [int(part)]
+            span = range(int(first), int(last) + 1) if dash else range(int(part), int(part) + 1)
         except ValueError:
             raise NavrlError(f"--seeds '{text}': write seeds as 1-5, 1,2,7 or 1-3,10") from None
-        seeds += [s for s in span if s not in seeds]
+        if len(span) <= MAX_TRIALS:  # measured before it is expanded: 1-1000000000 would fill the memory
+            seeds.update(dict.fromkeys(span))
+        if len(span) > MAX_TRIALS or len(seeds) > MAX_TRIALS:
+            raise NavrlError(
+                f"--seeds '{text}': more than {MAX_TRIALS:,} seeds (a sweep holds at most as many trials)"
+            )
     if not seeds:
         raise NavrlError(f"--seeds '{text}': no seeds")
     if any(s < 0 for s in seeds):
         raise NavrlError(f"--seeds '{text}': seeds are non-negative")
     return tuple(seeds)
+
+
+#: Metrics a trial may be scored by, besides every higher-is-better evaluation metric (``eval/K``).
+TRAIN_SCORES = ("train/success_rate", "train/episode_return")
+
+
+def check_metric(metric: str) -> None:
+    """Refuse a ``--metric`` a sweep cannot rank by: a trial's score is its run's highest value,
+    so the metric must be one where higher is better — an evaluation's success rate, return or
+    SPL (``eval/K``, or ``eval/WORLD/K`` for one world of a mix), or the training episodes'."""
+    from navrl.compare import METRICS
+
+    parts = metric.split("/")
+    name = parts[-1]
+    if parts[0] == "eval" and len(parts) in (2, 3) and METRICS.get(name) is True:
+        return
+    if parts[0] == "train" and len(parts) in (2, 3) and f"train/{name}" in TRAIN_SCORES:
+        return
+    better = [f"eval/{k}" for k, higher in METRICS.items() if higher] + list(TRAIN_SCORES)
+    why = (
+        "lower is better there, and a trial is scored by its highest value"
+        if METRICS.get(name) is False
+        else "a trial is scored by its highest value of a metric where higher is better"
+    )
+    raise NavrlError(f"--metric {metric}: {why}; use one of {', '.join(better)} (or eval/WORLD/… in a mix)")
 
 
 def build_spec(
@@ -308,6 +338,7 @@ def build_spec(
         options["train.steps"] = steps
     if cpus_per_trial > 1 and not any(f.startswith("train.torch_threads=") for f in fixed):
         options["train.torch_threads"] = cpus_per_trial
+    check_metric(metric)
     variant_list = tuple(parse_variant(v) for v in variants)
     _check_keys_once(fixed, axes, variant_list)
     search = search or ("grid" if samples is None else "random")
@@ -421,13 +452,10 @@ def check_sweep(name: str, spec: SweepSpec) -> None:
     _trial_runs(None, name, spec, list(enumerate(points)))
 
 
-def create_sweep(
-    store: Store, name: str, spec: SweepSpec, *, before_storing: Callable[[], None] | None = None
-) -> Sweep:
+def create_sweep(store: Store, name: str, spec: SweepSpec) -> Sweep:
     """Store sweep ``name`` with the runs of its trials (a grid's or random search's every point;
     an optuna search's points are asked as the sweep runs). Refused, with nothing stored, when
-    a trial's config is refused, a trial's run name is taken, or the name is a command's; and
-    when ``before_storing`` (joining the Ray cluster, say) raises."""
+    a trial's config is refused, a trial's run name is taken, or the name is a command's."""
     _check_name(name)
     if spec.search == "optuna":
         _require_optuna()
@@ -443,8 +471,6 @@ def create_sweep(
             f"the store already has a run named {sorted(taken)[0]}: sweep {name!r} would name a trial so; "
             "choose another sweep name"
         )
-    if before_storing is not None:
-        before_storing()
     return store.create_sweep(name, spec.to_dict(), trials)
 
 
@@ -661,13 +687,38 @@ def _check_address(address: str) -> None:
     if not sep or not port.isdigit():
         raise NavrlError(f"--address {address}: write auto, HOST:PORT or ray://HOST:PORT")
     try:
-        with socket.create_connection((host or "127.0.0.1", int(port)), timeout=CONNECT_TIMEOUT_S):
-            pass
+        speaks = _speaks_grpc(host or "127.0.0.1", int(port))
     except OSError as exc:
         raise NavrlError(
             f"--address {address}: no Ray cluster answers there ({exc.strerror or exc}); start one "
             "(`ray start --head`) or leave --address out to run on a local Ray"
         ) from None
+    if not speaks:  # Ray would try to join it for minutes
+        raise NavrlError(
+            f"--address {address}: something answers there, but not Ray (a Ray head's port speaks "
+            "gRPC; `ray status` on the head prints its address)"
+        )
+
+
+#: HTTP/2's client preface and an empty SETTINGS frame: a gRPC server answers with its SETTINGS.
+_HTTP2_HELLO = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+
+
+def _speaks_grpc(host: str, port: int) -> bool:
+    """Whether the server at host:port answers HTTP/2's preface with a SETTINGS frame, as the
+    gRPC servers of a Ray head (GCS, Ray client) do; OSError when nothing listens there."""
+    with socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S) as connection:
+        connection.sendall(_HTTP2_HELLO)
+        reply = b""
+        try:
+            while len(reply) < 9:
+                chunk = connection.recv(9 - len(reply))
+                if not chunk:
+                    break
+                reply += chunk
+        except (TimeoutError, ConnectionResetError):
+            pass
+    return len(reply) == 9 and reply[3] == 0x04  # frame header: length (3 bytes), type 4 = SETTINGS
 
 
 def check_ray(address: str | None) -> None:
@@ -695,7 +746,13 @@ def start_ray(address: str | None, workers: int, cpus_per_trial: int) -> None:
         with warnings.catch_warnings():  # Ray warns on stderr before it raises; the error says it
             warnings.simplefilter("ignore")
             if address is None:
-                ray.init(num_cpus=workers * cpus_per_trial, object_store_memory=256 * 1024 * 1024, **common)
+                # address="local": a new Ray of this command's own, even where `ray start` runs one.
+                ray.init(
+                    address="local",
+                    num_cpus=workers * cpus_per_trial,
+                    object_store_memory=256 * 1024 * 1024,
+                    **common,
+                )
             else:
                 ray.init(address=address, **common)
     except Exception as exc:  # ConnectionError, a timeout, a version mismatch: Ray's own types vary
@@ -706,6 +763,27 @@ def start_ray(address: str | None, workers: int, cpus_per_trial: int) -> None:
             else f"--address {address}: cannot join the Ray cluster"
         )
         raise NavrlError(f"{where} ({first})") from None
+
+
+#: A local Ray runs at most this many trials per core at once (each holds a few hundred MB).
+MAX_TRIALS_PER_CORE = 4
+
+
+def check_workers(address: str | None, workers: int | None, cpus_per_trial: int) -> None:
+    """Refuse, before anything starts, more than a local Ray on this machine can hold: a trial
+    on more cores than the machine has, or more than MAX_TRIALS_PER_CORE trials a core (a
+    cluster, at ``address``, is Ray's to schedule)."""
+    if address is not None:
+        return
+    cores = len(local_cores())
+    if cpus_per_trial > cores:
+        raise NavrlError(f"--cpus-per-trial {cpus_per_trial}: this machine has {cores} cores for navrl")
+    if workers is not None and workers * cpus_per_trial > MAX_TRIALS_PER_CORE * cores:
+        raise NavrlError(
+            f"--workers {workers}: a local Ray on {cores} cores runs at most "
+            f"{MAX_TRIALS_PER_CORE * cores // cpus_per_trial} trials at once (each holds a few hundred MB); "
+            "give fewer, or run on a cluster with --address"
+        )
 
 
 def local_cores() -> list[int]:

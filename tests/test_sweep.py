@@ -9,11 +9,13 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
 
+from navrl import sweep as sweeps
 from navrl.errors import NavrlError
 from navrl.store import Store
 from navrl.sweep import Axis, SweepSpec, build_spec, parse_seeds, parse_set, parse_variant, split_values
@@ -136,6 +138,61 @@ def test_bad_sweeps_print_one_line_and_store_nothing(tmp_path, args, message):
     if db.exists():
         with Store.open(str(db)) as store:
             assert store.list_sweeps() == [] and store.list_runs() == []
+
+
+@pytest.fixture
+def not_ray():
+    """A port where something answers, but not Ray: a server that reads and says nothing, as a
+    PostgreSQL server does to HTTP/2's greeting (Ray would try to join it for minutes)."""
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen()
+    accepted = []
+    threading.Thread(target=lambda: accepted.append(server.accept()), daemon=True).start()
+    yield server.getsockname()[1]
+    for connection, _ in accepted:
+        connection.close()
+    server.close()
+
+
+def test_an_address_where_something_else_answers_is_one_line_at_once(tmp_path, not_ray, monkeypatch):
+    monkeypatch.setattr(sweeps, "CONNECT_TIMEOUT_S", 1.0)
+    db = tmp_path / "s.db"
+    started = time.monotonic()
+    code, out = cli(
+        "sweep", "b", "--set", "dqn.lr=1,2", "--address", f"127.0.0.1:{not_ray}", "--store", str(db)
+    )
+    assert code == 1 and "something answers there, but not Ray" in out and out.count("\n") == 1, out
+    assert time.monotonic() - started < 10 and not db.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--workers", "1000000000"], "runs at most"),
+        (["--cpus-per-trial", "1000"], "this machine has"),
+        (["--seeds", "1-1000000000"], "more than 10,000 seeds"),
+        (["--seeds", "1-6000,5000-11000"], "more than 10,000 seeds"),
+        (["--metric", "eval/collision_rate"], "lower is better there"),
+        (["--metric", "nosuch/metric"], "higher is better; use one of eval/success_rate"),
+    ],
+)
+def test_more_than_the_machine_holds_and_unrankable_metrics_are_refused_first(tmp_path, args, message):
+    db = tmp_path / "s.db"
+    started = time.monotonic()
+    code, out = cli("sweep", "b", "--set", "dqn.lr=1,2", *args, "--store", str(db))
+    assert code == 1 and message in out and out.count("\n") == 1, out
+    assert time.monotonic() - started < 10 and not db.exists()
+
+
+def test_a_local_ray_that_cannot_start_leaves_no_store(tmp_path, monkeypatch):
+    def fails(*args, **kwargs):
+        raise NavrlError("cannot start a local Ray (no room)")
+
+    monkeypatch.setattr(sweeps, "start_ray", fails)
+    db = tmp_path / "s.db"
+    code, out = cli("sweep", "b", "--set", "dqn.lr=1,2", "--store", str(db))
+    assert code == 1 and "cannot start a local Ray" in out and not db.exists(), out
 
 
 def test_a_store_whose_server_is_down_is_one_line(tmp_path):

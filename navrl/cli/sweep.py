@@ -71,7 +71,10 @@ def sweep(
     config: ConfigOpt = None,
     metric: Annotated[
         str,
-        typer.Option("--metric", help="Score of a trial: the best value of this metric (higher is better)."),
+        typer.Option(
+            "--metric",
+            help="Score of a trial: its run's highest value of this metric, one where higher is better.",
+        ),
     ] = "eval/success_rate",
     test_episodes: Annotated[
         int,
@@ -156,9 +159,13 @@ def sweep(
             )
             sweeps.check_sweep(name, spec)
         sweeps.check_ray(address)  # a dead address leaves nothing either
+        sweeps.check_workers(address, workers, cpus_per_trial)
+    count = workers or max(1, len(sweeps.local_cores()) // cpus_per_trial)
     try:
+        if defining:  # Ray started (or joined) before a store is made: a Ray that fails leaves none
+            with user_errors():
+                sweeps.start_ray(address, count, cpus_per_trial)
         with user_errors(), _open_store(store, create=defining) as st:
-            count = workers or max(1, len(sweeps.local_cores()) // cpus_per_trial)
             existing = {s.name for s in st.list_sweeps()}
             if name in existing:
                 if defining:
@@ -172,10 +179,7 @@ def sweep(
                     f"navrl sweep {name} --set key=v1,v2 [--seeds 1-5]"
                 )
             else:
-                # Ray joined before the sweep is stored: an address that does not answer leaves nothing.
-                created = sweeps.create_sweep(
-                    st, name, spec, before_storing=lambda: sweeps.start_ray(address, count, cpus_per_trial)
-                )
+                created = sweeps.create_sweep(st, name, spec)
                 if not as_json:
                     trials = f"{len(created.trials)} trials stored"
                     if spec.search == "optuna":
