@@ -38,7 +38,7 @@ from typing import Any
 
 from navrl.errors import NavrlError, first_line
 from navrl.stopping import StopFlag, stop_on_signals
-from navrl.store import Run, Store, Sweep, SweepTrial
+from navrl.store import LEASE_RENEW_S, Run, Store, StoreError, Sweep, SweepTrial
 from navrl.store.transactions import OUTAGE_S
 
 SEARCHES = ("grid", "random", "optuna")
@@ -602,8 +602,6 @@ def run_trial(
     its test evaluation when the sweep asks for one. Returns {"ok": bool, "error": str | None}."""
     if cores and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, cores)
-    from navrl.store.errors import StoreError
-
     with Store.open(store_url, wait_for_server_s=OUTAGE_S) as store:  # a server restarting: wait
         store.record_trial_attempt(sweep, point, seed)
         try:
@@ -631,8 +629,6 @@ class SweepStop:
     def __bool__(self) -> bool:
         if self.signal is None and time.monotonic() >= self._next:
             self._next = time.monotonic() + self.every_s
-            from navrl.store import StoreError
-
             with suppress(StoreError):  # the store out of reach: the trial's next write says so
                 if self.store.sweep_stop_requested(self.sweep):
                     self.signal = signal.SIGINT
@@ -833,6 +829,29 @@ def run_sweep(
     asked = len({t.point for t in sweep.trials})
     if not queue and (spec.search != "optuna" or asked >= (spec.samples or 0)):
         return SweepRun(sweep, [], time.perf_counter() - start)  # nothing to do: no Ray to start
+    store.claim_sweep_driver(name)  # one driver a sweep: a second one is refused, naming this one
+    try:
+        # Again, now that no other driver changes them: one may have finished trials meanwhile.
+        queue = [t for t in store.get_sweep(name).trials if _wants_work(store, t, spec, retry_failed)]
+        return _drive(store, name, spec, queue, workers, cpus_per_trial, address, on_progress, poll_s, start)
+    finally:
+        with suppress(StoreError):  # the store out of reach: the lease lapses by itself
+            store.release_sweep_driver(name)
+
+
+def _drive(
+    store: Store,
+    name: str,
+    spec: SweepSpec,
+    queue: list[SweepTrial],
+    workers: int,
+    cpus_per_trial: int,
+    address: str | None,
+    on_progress: Callable[[Sweep], None] | None,
+    poll_s: float,
+    start: float,
+) -> SweepRun:
+    """:func:`run_sweep` once this process drives the sweep: its trials on Ray, the lease renewed."""
     store.request_sweep_stop(name, False)  # a stop asked of an earlier `navrl sweep NAME` is over
     start_ray(address, workers, cpus_per_trial)
     ray = _ray()
@@ -843,11 +862,15 @@ def run_sweep(
     searcher = _Searcher(store, name, spec) if spec.search == "optuna" else None
     running: dict[Any, tuple[SweepTrial, tuple[int, ...]]] = {}
     failed: list[tuple[str, str]] = []
+    renewed = time.monotonic()
     try:
         with _signals_as_flag() as stop:
             while True:
                 if stop:  # Ctrl-C, SIGTERM or SIGHUP, seen between Ray calls: Ray's waits may swallow them
                     raise KeyboardInterrupt
+                if time.monotonic() - renewed > LEASE_RENEW_S:
+                    store.renew_sweep_driver(name)
+                    renewed = time.monotonic()
                 if searcher is not None and not queue and len(running) < workers:
                     queue = searcher.next_trials(store.get_sweep(name))
                 while queue and free:

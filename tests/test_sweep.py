@@ -386,3 +386,57 @@ def test_a_trial_whose_run_was_deleted_gets_a_new_run_when_the_sweep_continues(t
         assert [t.run.status for t in trials] == ["finished", "finished"]
         assert [t.attempts for t in trials] == [2, 1]  # the trial row kept its count
         assert trials[1].run.config["dqn"]["double"] is False
+
+
+# -- one driver a sweep --------------------------------------------------------------------
+
+
+@pytest.fixture
+def other_process():
+    """The pid of a live process that is not this one (a second `navrl sweep`, say)."""
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    yield child.pid
+    child.kill()
+    child.wait()
+
+
+@pytest.mark.parametrize("backend", ["sqlite", "postgresql"])
+def test_a_sweep_has_one_driver_at_a_time(tmp_path, other_process, backend):
+    import socket as sockets
+
+    import sqlalchemy as sa
+
+    from navrl.store import SweepDrivenError
+    from navrl.store import models as tables
+    from navrl.sweep import create_sweep
+    from tests.postgres import backend_url
+
+    spec = build_spec(sets=["dqn.double=false,true"], steps=400)
+    with backend_url(backend, tmp_path) as url, Store.open(url) as st:
+        create_sweep(st, "one", spec)
+        st.claim_sweep_driver("one")
+        st.claim_sweep_driver("one")  # its own lease again: fine
+        st.renew_sweep_driver("one")
+
+        def driven_by(pid: int) -> None:
+            with st.session(write=True) as s:
+                s.execute(
+                    sa.update(tables.Sweep)
+                    .where(tables.Sweep.name == "one")
+                    .values(driver_host=sockets.gethostname(), driver_pid=pid)
+                )
+
+        driven_by(other_process)
+        with pytest.raises(SweepDrivenError, match=f"is being run by process {other_process}"):
+            st.claim_sweep_driver("one")
+        with pytest.raises(SweepDrivenError, match="was taken over"):
+            st.renew_sweep_driver("one")
+        st.release_sweep_driver("one")  # not ours: left as it is
+        code, out = cli("sweep", "one", "--store", url)  # a second `navrl sweep one`: refused, nothing run
+        assert code == 1 and f"is being run by process {other_process}" in out and out.count("\n") == 1, out
+        assert all(t.attempts == 0 and t.run.status == "created" for t in st.get_sweep("one").trials)
+        driven_by(2**22 + 12345)  # a driver that died (kill -9): its lease is free at once
+        st.claim_sweep_driver("one")
+        st.release_sweep_driver("one")
+        with st.session() as s:
+            assert s.scalar(sa.select(tables.Sweep.driver_pid).where(tables.Sweep.name == "one")) is None

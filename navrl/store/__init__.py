@@ -45,7 +45,7 @@ from navrl.store.records import (
 )
 from navrl.store.schema import SCHEMA_REVISION, schema_status, upgrade
 from navrl.store.store import Store
-from navrl.store.sweeps import SweepNotFoundError
+from navrl.store.sweeps import SweepDrivenError, SweepNotFoundError
 from navrl.store.urls import DEFAULT_STORE_PATH, STORE_ENV, display_url, resolve_store_url
 
 __all__ = [
@@ -78,6 +78,7 @@ __all__ = [
     "StoreUnreachableError",
     "StoreValueError",
     "Sweep",
+    "SweepDrivenError",
     "SweepNotFoundError",
     "SweepTrial",
     "display_url",

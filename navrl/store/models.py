@@ -292,6 +292,11 @@ class Sweep(Base):
     stop_requested_at: Mapped[datetime | None]
     """When Ctrl-C asked the sweep's running trials to checkpoint and stop (they poll it); null
     while it runs."""
+    driver_host: Mapped[str | None] = mapped_column(String(255))
+    """The host of the ``navrl sweep`` process that runs the sweep's trials now (its lease,
+    as a run's owner holds a run's); null when none does."""
+    driver_pid: Mapped[int | None] = mapped_column(Integer)
+    driver_heartbeat_at: Mapped[datetime | None]
 
 
 class SweepTrial(Base):

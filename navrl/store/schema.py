@@ -15,7 +15,7 @@ from navrl.store.records import SchemaStatus
 from navrl.store.urls import STORE_ENV, display_url, resolve_store_url, sqlite_path
 
 #: The schema revision this navrl reads and writes: the head of ``migrations/versions``.
-SCHEMA_REVISION = "0006"
+SCHEMA_REVISION = "0007"
 #: The key of the PostgreSQL advisory lock that schema changes hold (any fixed 64-bit number;
 #: these are the bytes of "navrl-sc").
 SCHEMA_LOCK_KEY = 0x6E6176726C2D7363

@@ -539,6 +539,19 @@ class Store:
         :meth:`sweep_stop_requested`); ``stop`` False clears the request."""
         self._write(lambda s: sweeps.request_stop(s, name, stop, url=self.url))
 
+    def claim_sweep_driver(self, name: str) -> None:
+        """Become the one process that runs sweep ``name``'s trials (its lease, renewed by
+        :meth:`renew_sweep_driver`); SweepDrivenError while another live process does."""
+        self._write(lambda s: sweeps.claim_driver(s, name, url=self.url))
+
+    def renew_sweep_driver(self, name: str) -> None:
+        """Renew this driver's lease of sweep ``name`` (SweepDrivenError if it was taken over)."""
+        self._write(lambda s: sweeps.renew_driver(s, name, url=self.url))
+
+    def release_sweep_driver(self, name: str) -> None:
+        """Give up this process's lease of sweep ``name``."""
+        self._write(lambda s: sweeps.release_driver(s, name, url=self.url))
+
     def sweep_stop_requested(self, name: str) -> bool:
         """Whether sweep ``name``'s trials were asked to stop."""
         return self._read(lambda s: sweeps.stop_requested(s, name, url=self.url))

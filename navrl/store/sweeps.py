@@ -8,7 +8,9 @@ point) are added the same way, a point with all its seeds at once.
 from __future__ import annotations
 
 import difflib
+import os
 import random
+import socket
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -18,7 +20,7 @@ from sqlalchemy.orm import Session
 from navrl import __version__
 from navrl.store import models
 from navrl.store.errors import NotFoundError, StoreConflictError, StoreValueError
-from navrl.store.lease import _now
+from navrl.store.lease import LEASE_TIMEOUT_S, _lease_alive, _now
 from navrl.store.records import Sweep, SweepTrial
 from navrl.store.runs import _run_dc, create_run
 from navrl.store.urls import display_url
@@ -173,3 +175,45 @@ def request_stop(session: Session, name: str, stop: bool, *, url: str) -> None:
 
 def stop_requested(session: Session, name: str, *, url: str) -> bool:
     return _sweep_row(session, name, url=url).stop_requested_at is not None
+
+
+class SweepDrivenError(StoreConflictError):
+    """Another live ``navrl sweep`` process runs the sweep's trials now."""
+
+
+def claim_driver(session: Session, name: str, *, url: str) -> None:
+    """This process becomes the driver of sweep ``name`` — unless another live one is (its lease,
+    renewed by :func:`renew_driver`, lapses as a run owner's does): then SweepDrivenError."""
+    row = _sweep_row(session, name, url=url, lock=True)
+    me = (socket.gethostname(), os.getpid())
+    now = _now()
+    driven = row.driver_host is not None and (row.driver_host, row.driver_pid) != me
+    if driven and _lease_alive(
+        row.driver_host, row.driver_pid, row.driver_heartbeat_at, now, LEASE_TIMEOUT_S
+    ):
+        beat = row.driver_heartbeat_at
+        alive = "" if beat is None else f", alive {(now - beat).total_seconds():.0f} s ago"
+        raise SweepDrivenError(
+            f"sweep {name!r} is being run by process {row.driver_pid} on {row.driver_host}{alive}; "
+            "it trains the sweep's trials: let it finish (`navrl sweep show` follows it), or stop it "
+            "(Ctrl-C) and run this again"
+        )
+    row.driver_host, row.driver_pid, row.driver_heartbeat_at = *me, now
+
+
+def renew_driver(session: Session, name: str, *, url: str) -> None:
+    """The driver's heartbeat; SweepDrivenError when another process took the sweep over."""
+    row = _sweep_row(session, name, url=url, lock=True)
+    if (row.driver_host, row.driver_pid) != (socket.gethostname(), os.getpid()):
+        raise SweepDrivenError(
+            f"sweep {name!r} was taken over by process {row.driver_pid} on {row.driver_host} "
+            "(this driver's lease had lapsed); this one stops"
+        )
+    row.driver_heartbeat_at = _now()
+
+
+def release_driver(session: Session, name: str, *, url: str) -> None:
+    """This process no longer drives sweep ``name`` (a no-op where it did not)."""
+    row = _sweep_row(session, name, url=url, lock=True)
+    if (row.driver_host, row.driver_pid) == (socket.gethostname(), os.getpid()):
+        row.driver_host, row.driver_pid, row.driver_heartbeat_at = None, None, None
