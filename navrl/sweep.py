@@ -440,6 +440,15 @@ def _trial_runs(store: Store, name: str, spec: SweepSpec, points: Sequence[tuple
     return trials
 
 
+def same_space(sweep: Sweep, spec: SweepSpec) -> bool:
+    """Whether ``spec`` is the stored sweep's own (as the command that made it gives it again)."""
+
+    def plain(data: Mapping[str, Any]) -> str:
+        return json.dumps(data, sort_keys=True, default=list)
+
+    return plain(sweep.spec) == plain(spec.to_dict())
+
+
 def check_sweep(name: str, spec: SweepSpec) -> None:
     """Refuse (NavrlError) a sweep name or a trial's settings that :func:`create_sweep` would
     refuse, without a store: what can be checked before one is opened, or made."""

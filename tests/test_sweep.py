@@ -210,6 +210,12 @@ def test_continuing_a_sweep_that_does_not_exist_or_redefining_one_is_refused(tmp
     assert code == 1 and "name the sweep" in out
     code, out = cli("sweep", "show", "ghost", "--store", db)
     assert code == 1 and "no sweep 'ghost'" in out
+    from navrl.sweep import create_sweep
+
+    with Store.open(db) as st:
+        create_sweep(st, "made", build_spec(sets=["dqn.double=false,true"]))
+    code, out = cli("sweep", "made", "--set", "dqn.double=false,true", "--seeds", "1-2", "--store", db)
+    assert code == 1 and "sweep 'made' exists with another space" in out and out.count("\n") == 1, out
 
 
 def test_a_refused_new_sweep_makes_no_store(tmp_path):
@@ -344,7 +350,7 @@ def test_an_interrupted_sweep_continues_where_it_stopped(tmp_path):
         stopped = store.get_run(first.id)
         # The trial's worker was asked to stop as Ctrl-C stops `navrl train`: it checkpointed.
         assert stopped.status == "interrupted" and 400 <= stopped.steps_done < 5000
-    code = navrl("sweep", "cont", "--store", db, "--json", cwd=tmp_path)
+    code = navrl(*args, "--json", cwd=tmp_path)  # the same command again continues it
     report = json.loads(code.stdout)
     assert [t["status"] for t in report["trials"]] == ["finished", "finished"]
     with Store.open(db) as store:

@@ -168,10 +168,11 @@ def sweep(
         with user_errors(), _open_store(store, create=defining) as st:
             existing = {s.name for s in st.list_sweeps()}
             if name in existing:
-                if defining:
+                # The command that made it, again (after Ctrl-C, say), continues it; another space is refused.
+                if defining and not sweeps.same_space(st.get_sweep(name), spec):
                     raise NavrlError(
-                        f"sweep {name!r} exists; `navrl sweep {name}` alone continues it (its space is "
-                        "stored), or give a new name for another space"
+                        f"sweep {name!r} exists with another space; `navrl sweep {name}` alone continues it "
+                        "(its space is stored), or give a new name for another space"
                     )
             elif spec is None:
                 raise NavrlError(
