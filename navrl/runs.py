@@ -326,14 +326,18 @@ def _stopped_by_a_full_disk(trainer: Trainer, exc: StoreFullError) -> NavrlError
     note = f"stopped at step {step:,}: the store's disk was full"
     with suppress(NavrlError):
         store.update_run(run.id, notes=f"{run.notes}\n{note}" if run.notes else note)
-    latest = None
+    latest, known = None, False
     with suppress(NavrlError):
-        latest = store.latest_checkpoint(run.id)
-    with suppress(
-        NavrlError
-    ):  # steps_done: where resume goes on (the disk may have filled just after a save)
-        store.update_status(run.id, "interrupted", steps_done=0 if latest is None else latest.step)
-    kept = "no checkpoint was saved" if latest is None else f"its last checkpoint is at step {latest.step:,}"
+        latest, known = store.latest_checkpoint(run.id), True
+    # steps_done where resume goes on (the disk may have filled just after a save), when known.
+    at = {"steps_done": 0 if latest is None else latest.step} if known else {}
+    with suppress(NavrlError):
+        store.update_status(run.id, "interrupted", **at)
+    kept = (
+        f"its last checkpoint is at step {latest.step:,}"
+        if latest is not None
+        else ("no checkpoint was saved" if known else "its checkpoints could not be read")
+    )
     return NavrlError(
         f"{exc}. Run {run.id} ({run.name}) stopped at step {step:,}; {kept}: once there is room, "
         f"`navrl resume {run.id}` continues from it"

@@ -38,7 +38,7 @@ from typing import Any
 
 from navrl.errors import NavrlError, first_line
 from navrl.stopping import StopFlag, stop_on_signals
-from navrl.store import LEASE_RENEW_S, Run, Store, StoreError, Sweep, SweepTrial
+from navrl.store import LEASE_RENEW_S, Run, Store, StoreError, Sweep, SweepDrivenError, SweepTrial
 from navrl.store.transactions import OUTAGE_S
 
 SEARCHES = ("grid", "random", "optuna")
@@ -262,12 +262,13 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     for part in split_values(text):
         first, dash, last = part.partition("-")
         try:
-            span = range(int(first), int(last) + 1) if dash else range(int(part), int(part) + 1)
+            low, high = (int(first), int(last)) if dash else (int(part), int(part))
         except ValueError:
             raise NavrlError(f"--seeds '{text}': write seeds as 1-5, 1,2,7 or 1-3,10") from None
-        if len(span) <= MAX_TRIALS:  # measured before it is expanded: 1-1000000000 would fill the memory
-            seeds.update(dict.fromkeys(span))
-        if len(span) > MAX_TRIALS or len(seeds) > MAX_TRIALS:
+        count = high - low + 1  # counted before it is expanded: 1-1000000000 would fill the memory
+        if count <= MAX_TRIALS:
+            seeds.update(dict.fromkeys(range(low, high + 1)))
+        if count > MAX_TRIALS or len(seeds) > MAX_TRIALS:
             raise NavrlError(
                 f"--seeds '{text}': more than {MAX_TRIALS:,} seeds (a sweep holds at most as many trials)"
             )
@@ -292,8 +293,12 @@ def check_metric(metric: str) -> None:
     name = parts[-1]
     if parts[0] == "eval" and len(parts) in (2, 3) and METRICS.get(name) is True:
         return
-    if parts[0] == "train" and len(parts) in (2, 3) and f"train/{name}" in TRAIN_SCORES:
-        return
+    if (
+        parts[0] == "train"
+        and f"train/{name}" in TRAIN_SCORES
+        and (len(parts) == 2 or (len(parts) == 3 and name == "success_rate"))
+    ):
+        return  # (a world of a mix logs its training outcome rates, not its return)
     better = [f"eval/{k}" for k, higher in METRICS.items() if higher] + list(TRAIN_SCORES)
     why = (
         "lower is better there, and a trial is scored by its highest value"
@@ -698,7 +703,7 @@ def _check_address(address: str) -> None:
             f"--address {address}: no Ray cluster answers there ({exc.strerror or exc}); start one "
             "(`ray start --head`) or leave --address out to run on a local Ray"
         ) from None
-    if not speaks:  # Ray would try to join it for minutes
+    if not speaks and not _ray_tls():  # Ray would try to join it for minutes
         raise NavrlError(
             f"--address {address}: something answers there, but not Ray (a Ray head's port speaks "
             "gRPC; `ray status` on the head prints its address)"
@@ -707,6 +712,11 @@ def _check_address(address: str) -> None:
 
 #: HTTP/2's client preface and an empty SETTINGS frame: a gRPC server answers with its SETTINGS.
 _HTTP2_HELLO = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+
+
+def _ray_tls() -> bool:
+    """Whether Ray talks TLS here (``RAY_USE_TLS``): its ports then answer no plaintext greeting."""
+    return os.environ.get("RAY_USE_TLS", "0").lower() in ("1", "true", "yes")
 
 
 def _speaks_grpc(host: str, port: int) -> bool:
@@ -831,17 +841,15 @@ def run_sweep(
     """Run sweep ``name``'s unfinished trials on Ray, ``workers`` at a time, until every trial
     has finished or failed (failed ones are tried again only with ``retry_failed``)."""
     start = time.perf_counter()
-    sweep = store.get_sweep(name)
-    spec = SweepSpec.from_dict(sweep.spec)
-    sweep = _remake_missing(store, sweep, spec)
-    queue = [t for t in sweep.trials if _wants_work(store, t, spec, retry_failed)]
-    asked = len({t.point for t in sweep.trials})
-    if not queue and (spec.search != "optuna" or asked >= (spec.samples or 0)):
-        return SweepRun(sweep, [], time.perf_counter() - start)  # nothing to do: no Ray to start
     store.claim_sweep_driver(name)  # one driver a sweep: a second one is refused, naming this one
     try:
-        # Again, now that no other driver changes them: one may have finished trials meanwhile.
-        queue = [t for t in store.get_sweep(name).trials if _wants_work(store, t, spec, retry_failed)]
+        sweep = store.get_sweep(name)
+        spec = SweepSpec.from_dict(sweep.spec)
+        sweep = _remake_missing(store, sweep, spec)
+        queue = [t for t in sweep.trials if _wants_work(store, t, spec, retry_failed)]
+        asked = len({t.point for t in sweep.trials})
+        if not queue and (spec.search != "optuna" or asked >= (spec.samples or 0)):
+            return SweepRun(sweep, [], time.perf_counter() - start)  # nothing to do: no Ray to start
         return _drive(store, name, spec, queue, workers, cpus_per_trial, address, on_progress, poll_s, start)
     finally:
         with suppress(StoreError):  # the store out of reach: the lease lapses by itself
@@ -902,9 +910,11 @@ def _drive(
                             store.record_trial_attempt(name, trial.point, trial.seed, error=outcome["error"])
                 if on_progress is not None:
                     on_progress(store.get_sweep(name))
-    except BaseException:  # the signals' handlers are back: a second Ctrl-C kills the trials at once
+    except BaseException as exc:  # the signals' handlers are back: a second Ctrl-C kills the trials at once
         if running:
-            _stop_trials(ray, store, name, running)
+            # Taken over (this driver's lease lapsed): its own tasks go, the sweep's stop request
+            # would stop the new driver's trials too.
+            _stop_trials(ray, store, name, running, ask=not isinstance(exc, SweepDrivenError))
         raise
     return SweepRun(store.get_sweep(name), failed, time.perf_counter() - start)
 
@@ -920,15 +930,16 @@ def _signals_as_flag() -> Iterator[StopFlag]:
         yield flag
 
 
-def _stop_trials(ray, store: Store, name: str, running: Mapping[Any, Any]) -> None:
+def _stop_trials(ray, store: Store, name: str, running: Mapping[Any, Any], *, ask: bool = True) -> None:
     """Stop the running trials as Ctrl-C stops `navrl train`: ask them through the store
     (:class:`SweepStop`), give them up to ``STOP_WAIT_S`` to checkpoint and stop (their runs
     become `interrupted`); then — another Ctrl-C, or the store unreachable — Ray kills what is
-    left, whose runs resume from their last checkpoints."""
+    left, whose runs resume from their last checkpoints. Without ``ask``, Ray kills them now."""
     left = list(running)
     try:
-        store.request_sweep_stop(name)
-        _, left = ray.wait(left, num_returns=len(left), timeout=STOP_WAIT_S)
+        if ask:
+            store.request_sweep_stop(name)
+            _, left = ray.wait(left, num_returns=len(left), timeout=STOP_WAIT_S)
     except BaseException:  # a second Ctrl-C, or the store gone: kill them now
         pass
     for ref in left:  # only tasks still running: cancelling a finished one trips a check inside Ray

@@ -327,6 +327,7 @@ def test_a_state_dict_file_of_an_earlier_version_still_loads(db: str, tmp_path: 
         payload = torch.load(path, weights_only=True)
         old = {k: v for k, v in payload.items() if k not in ("command_names", "centre", "half_range")}
         old["lidar"] = payload["lidar"][0]  # one [start, stop]: the scan of the newest frame
+        old["format"] = "navrl-export-state-dict-1"
         if algo == "dqn":
             old["state_dict"] = {
                 ("table_A2" if k == "table_AC" else k): v for k, v in payload["state_dict"].items()

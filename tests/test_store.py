@@ -1272,3 +1272,59 @@ def test_a_server_that_stays_away_ends_in_one_line_after_the_outage_limit(monkey
             store._transactions.run(gone, write=False)
         assert len(calls) >= 2 and calls[-1] - calls[0] >= 1.0
         assert "\n" not in str(info.value)
+
+
+def test_a_metric_batch_whose_commit_was_acknowledged_too_late_is_stored_once(store, monkeypatch):
+    """The connection drops just after the server committed: the batch, tried again, finds its
+    own rows (value and wall time alike) and counts as stored — not refused, not doubled."""
+    import psycopg
+    from sqlalchemy.orm import Session as OrmSession
+
+    run = new_run(store)
+    original, lost = OrmSession.commit, []
+
+    def commit_then_lose_the_reply(self) -> None:
+        original(self)
+        if not lost:
+            lost.append(True)
+            orig = psycopg.errors.AdminShutdown("terminating connection due to administrator command")
+            raise sqlalchemy.exc.OperationalError("COMMIT", {}, orig)
+
+    monkeypatch.setattr(OrmSession, "commit", commit_then_lose_the_reply)
+    assert store.log_metrics(run.id, [("train/x", 0, 1.0), ("train/x", 1, float("nan"))]) == 2
+    monkeypatch.undo()
+    assert lost and store.metric_history(run.id, "train/x").steps == (0, 1)
+    with pytest.raises(StoreConflictError, match="already has metric 'train/x' at step 0"):
+        store.log_metrics(run.id, [("train/x", 0, 1.0)])  # a later batch with the same step: refused
+
+
+@pytest.mark.parametrize(
+    ("where", "outage"),
+    [
+        ("postgresql+psycopg://postgres@127.0.0.1:1/x", True),  # nothing listens: a server down
+        ("postgresql+psycopg://postgres@no-such-host.invalid/x", True),  # a name not resolved: a network cut
+        ("SERVER/no_such_database_here", False),  # the server answers no: nothing to wait for
+        ("SERVER:no_such_role_here", False),
+    ],
+)
+def test_an_outage_is_told_from_a_server_that_refuses(where, outage):
+    from sqlalchemy.engine import make_url
+
+    from navrl.store.engine import _unreachable
+    from tests.postgres import server_url
+
+    if where.startswith("SERVER"):
+        server = make_url(server_url())
+        if "/" in where:
+            url = server.set(database=where.split("/")[1])
+        else:
+            url = server.set(username=where.split(":")[1])
+    else:
+        url = make_url(where)
+    engine = sqlalchemy.create_engine(url)
+    try:
+        with pytest.raises(sqlalchemy.exc.DBAPIError) as info:
+            engine.connect()
+    finally:
+        engine.dispose()
+    assert _unreachable(info.value) is outage, info.value

@@ -173,6 +173,8 @@ def test_an_address_where_something_else_answers_is_one_line_at_once(tmp_path, n
         (["--cpus-per-trial", "1000"], "this machine has"),
         (["--seeds", "1-1000000000"], "more than 10,000 seeds"),
         (["--seeds", "1-6000,5000-11000"], "more than 10,000 seeds"),
+        (["--seeds", "0-99999999999999999999"], "more than 10,000 seeds"),
+        (["--metric", "train/maze/episode_return"], "higher is better; use one of"),
         (["--metric", "eval/collision_rate"], "lower is better there"),
         (["--metric", "nosuch/metric"], "higher is better; use one of eval/success_rate"),
     ],
@@ -446,3 +448,26 @@ def test_a_sweep_has_one_driver_at_a_time(tmp_path, other_process, backend):
         st.release_sweep_driver("one")
         with st.session() as s:
             assert s.scalar(sa.select(tables.Sweep.driver_pid).where(tables.Sweep.name == "one")) is None
+
+
+def test_a_driver_that_was_taken_over_kills_its_own_tasks_and_leaves_the_sweep_running():
+    """Its lease lapsed and another driver took the sweep: the store's stop request is the
+    sweep's, and would stop the new driver's trials too."""
+
+    class Ray:
+        def __init__(self) -> None:
+            self.cancelled: list[str] = []
+
+        def wait(self, *args, **kwargs):
+            raise AssertionError("no waiting for a stop that was not asked")
+
+        def cancel(self, ref, force):
+            self.cancelled.append(ref)
+
+    class Untouched:
+        def request_sweep_stop(self, name):
+            raise AssertionError("the sweep's stop request would stop the new driver's trials")
+
+    ray = Ray()
+    sweeps._stop_trials(ray, Untouched(), "s", {"a": None, "b": None}, ask=False)
+    assert ray.cancelled == ["a", "b"]

@@ -19,7 +19,9 @@ from navrl.learners.registry import algorithm, algorithm_of
 if TYPE_CHECKING:
     from navrl.export.tasks import CommandSpec
 
-STATE_DICT_FORMAT = "navrl-export-state-dict-1"
+STATE_DICT_FORMAT = "navrl-export-state-dict-2"
+"""Version 2 names the lidar slots of every frame; version 1 files (one [start, stop]) still load."""
+READABLE_STATE_DICT_FORMATS = ("navrl-export-state-dict-1", STATE_DICT_FORMAT)
 INPUT_NAME = "obs"
 DISCRETE_OUTPUTS = ("command", "action", "q_values")
 CONTINUOUS_OUTPUTS = ("command", "action")
@@ -174,7 +176,7 @@ def _lidar_slots(stored: list) -> tuple[tuple[int, int], ...]:
 
 def policy_from_state_dict(payload: dict[str, Any]) -> nn.Module:
     """Rebuild the exported module from a state-dict file's contents (``torch.load(weights_only=True)``)."""
-    if payload.get("format") != STATE_DICT_FORMAT:
+    if payload.get("format") not in READABLE_STATE_DICT_FORMATS:
         raise NavrlError(f"not a navrl state-dict export (format {payload.get('format')!r})")
     network = from_dict(NetworkConfig, payload["network"])
     obs_size = int(payload["obs_size"])

@@ -147,6 +147,27 @@ def _full(orig: BaseException) -> bool:
 _SERVER_GONE_SQLSTATES = frozenset({"57P01", "57P02", "57P03"})
 
 
+#: What libpq says when the server is not there (down, restarting, the network cut or its name
+#: not resolved) — not when it is there and refuses (authentication, a missing database).
+_OUTAGE_SIGNS = (
+    "connection refused",
+    "could not connect",
+    "server closed the connection unexpectedly",
+    "the database system is shutting down",
+    "the database system is starting up",
+    "the database system is in recovery mode",
+    "terminating connection",
+    "connection reset",
+    "connection timed out",
+    "timeout expired",
+    "no route to host",
+    "network is unreachable",
+    "could not translate host name",
+    "failed to resolve host",
+    "consuming input failed",
+)
+
+
 def _unreachable(exc: DBAPIError) -> bool:
     """Whether ``exc`` means the database server could not be reached or dropped the connection
     (a restart, a network cut) — never so for SQLite, whose file is local."""
@@ -157,8 +178,10 @@ def _unreachable(exc: DBAPIError) -> bool:
     state = getattr(exc.orig, "sqlstate", None) or getattr(exc.orig, "pgcode", None)
     if state:
         return state.startswith("08") or state in _SERVER_GONE_SQLSTATES
-    # A client-side failure to connect has no SQLSTATE ("connection failed: … refused").
-    return isinstance(exc, OperationalError) and "connection" in str(exc.orig).lower()
+    # A failure to connect has no SQLSTATE: tell an outage ("… refused", "… is starting up")
+    # from a server that answered no (a wrong password, no such database or role: no waiting).
+    message = str(exc.orig).lower()
+    return isinstance(exc, OperationalError) and any(sign in message for sign in _OUTAGE_SIGNS)
 
 
 def _is_transient(exc: DBAPIError) -> bool:

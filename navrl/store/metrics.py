@@ -111,6 +111,31 @@ def raw_insert_sql(dialect: Dialect, table: sa.Table) -> str | None:
     return compiled.string if in_order else None
 
 
+def stored_as_given(session: Session, run_id: int, params: Sequence[MetricParams]) -> bool:
+    """Whether every row of the batch is stored already, value and wall time alike: the batch's
+    own earlier commit, whose acknowledgement a lost connection swallowed before it was tried
+    again (the wall times were taken once, when the batch was made)."""
+    keys = {key for _, key, *_ in params}
+    steps = [step for _, _, step, *_ in params]
+    stored = {
+        (key, step): (value, nonfinite, wall_time)
+        for key, step, value, nonfinite, wall_time in session.execute(
+            select(
+                models.Metric.key,
+                models.Metric.step,
+                models.Metric.value,
+                models.Metric.nonfinite,
+                models.Metric.wall_time,
+            )
+            .where(models.Metric.run_id == run_id, models.Metric.key.in_(keys))
+            .where(models.Metric.step.between(min(steps), max(steps)))
+        )
+    }
+    return all(
+        stored.get((key, step)) == (value, nonfinite, wall) for _, key, step, value, nonfinite, wall in params
+    )
+
+
 def metric_conflict(session: Session, run_id: int, batch: set[tuple[str, int]], *, url: str) -> StoreError:
     """Why a batch of metric rows was refused: no such run, or a (key, step) already stored."""
     keys = {key for key, _ in batch}

@@ -308,6 +308,8 @@ class Store:
         try:
             self._write(lambda s: metrics.insert_rows(s, table, params, self._raw_insert_sql(table)))
         except StoreConflictError:
+            if self._read(lambda s: metrics.stored_as_given(s, run_id, params)):
+                return len(params)  # stored by the try whose commit a lost connection cut off
             raise self._read(lambda s: metrics.metric_conflict(s, run_id, batch, url=self.url)) from None
         return len(params)
 

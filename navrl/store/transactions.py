@@ -135,13 +135,13 @@ class Transactions:
         (``max_attempts`` tries) or while the database server is out of reach (for up to
         ``outage_s``: a restart or a short network cut does not stop a sweep's trials)."""
         delay = self._backoff_s
-        attempt, outage_since = 0, None
+        attempt, outages, outage_since = 0, 0, None
         while True:
-            attempt += 1
             try:
                 with self.session(write=write) as session:
                     return work(session)
             except StoreBusyError as exc:
+                attempt += 1
                 if attempt >= self._max_attempts:
                     raise StoreBusyError(
                         f"{exc}; gave up after {attempt} tries. Another process is holding the store's "
@@ -149,6 +149,7 @@ class Transactions:
                         "busy_timeout_s"
                     ) from exc
             except StoreUnreachableError as exc:
+                outages += 1
                 now = time.monotonic()
                 outage_since = now if outage_since is None else outage_since
                 if now - outage_since >= self._outage_s:
@@ -156,7 +157,7 @@ class Transactions:
                         f"{exc}; gave up after {now - outage_since:.0f} s of trying again"
                     ) from exc
                 # A server restarts in seconds, not milliseconds: waits from 0.5 s, doubling to 5 s.
-                wait = min(OUTAGE_BACKOFF_S * 2 ** min(attempt - 1, 4), 10 * OUTAGE_BACKOFF_S)
+                wait = min(OUTAGE_BACKOFF_S * 2 ** min(outages - 1, 4), 10 * OUTAGE_BACKOFF_S)
                 time.sleep(wait * (0.5 + self._rng.random()))
                 continue
             time.sleep(delay * (0.5 + self._rng.random()))  # jitter: waiting writers do not retry in step
