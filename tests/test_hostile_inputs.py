@@ -444,5 +444,5 @@ def test_a_byte_order_mark_and_an_upper_case_suffix_are_read(tmp_path, monkeypat
     code, out = cli(
         "create", "--config", "bom.toml", "--world", "Cap.TOML", "--store", str(tmp_path / "s.db")
     )
-    words = " ".join(out.split())  # the console wraps the long path where the terminal ends
-    assert code == 0 and "600 steps" in words and "Cap.TOML" in words, out
+    joined = "".join(out.split())  # the console wraps the long path where the terminal ends, mid-word too
+    assert code == 0 and "600steps" in joined and "Cap.TOML" in joined, out
