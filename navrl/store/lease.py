@@ -60,8 +60,18 @@ def _zombie(pid: int) -> bool:
     return state in (b"Z", b"X")
 
 
+def _me() -> tuple[str, int]:
+    """(host, pid) of this process, as a lease names its holder."""
+    return socket.gethostname(), os.getpid()
+
+
 def _is_me(row: Run | models.Run) -> bool:
-    return row.host == socket.gethostname() and row.pid == os.getpid()
+    return (row.host, row.pid) == _me()
+
+
+def _alive_ago(heartbeat_at: datetime | None, now: datetime) -> str:
+    """ ", alive N s ago" of a lease holder's last heartbeat, for a message ("" without one)."""
+    return "" if heartbeat_at is None else f", alive {(now - heartbeat_at).total_seconds():.0f} s ago"
 
 
 def owned_elsewhere(run: Run | models.Run, doing: str) -> str | None:
@@ -72,9 +82,9 @@ def owned_elsewhere(run: Run | models.Run, doing: str) -> str | None:
     now = _now()
     if not _lease_alive(run.host, run.pid, run.heartbeat_at, now, LEASE_TIMEOUT_S):
         return None
-    beat = "" if run.heartbeat_at is None else f", alive {(now - run.heartbeat_at).total_seconds():.0f} s ago"
     return (
-        f"run {run.id} ({run.name}) is being trained by process {run.pid} on {run.host}{beat}; "
+        f"run {run.id} ({run.name}) is being trained by process {run.pid} on {run.host}"
+        f"{_alive_ago(run.heartbeat_at, now)}; "
         f"cannot {doing} it: stop that process first (Ctrl-C), or wait for it to finish"
     )
 

@@ -26,7 +26,7 @@ from navrl.store.errors import (
     StoreConflictError,
     StoreValueError,
 )
-from navrl.store.lease import _check_owner, _is_me, _now
+from navrl.store.lease import _check_owner, _is_me, _me, _now
 from navrl.store.records import (
     Run,
     RunRef,
@@ -261,7 +261,7 @@ def update_status(
     if status == "running":
         row.started_at = row.started_at or now
         row.finished_at = None
-        row.host, row.pid = socket.gethostname(), os.getpid()
+        row.host, row.pid = _me()
         row.heartbeat_at = now
     else:
         row.heartbeat_at = None

@@ -8,9 +8,7 @@ point) are added the same way, a point with all its seeds at once.
 from __future__ import annotations
 
 import difflib
-import os
 import random
-import socket
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -20,7 +18,7 @@ from sqlalchemy.orm import Session
 from navrl import __version__
 from navrl.store import models
 from navrl.store.errors import NotFoundError, StoreConflictError, StoreValueError
-from navrl.store.lease import LEASE_TIMEOUT_S, _lease_alive, _now
+from navrl.store.lease import LEASE_TIMEOUT_S, _alive_ago, _lease_alive, _me, _now
 from navrl.store.records import Sweep, SweepTrial
 from navrl.store.runs import _run_dc, create_run
 from navrl.store.urls import display_url
@@ -185,26 +183,21 @@ def claim_driver(session: Session, name: str, *, url: str) -> None:
     """This process becomes the driver of sweep ``name`` — unless another live one is (its lease,
     renewed by :func:`renew_driver`, lapses as a run owner's does): then SweepDrivenError."""
     row = _sweep_row(session, name, url=url, lock=True)
-    me = (socket.gethostname(), os.getpid())
-    now = _now()
-    driven = row.driver_host is not None and (row.driver_host, row.driver_pid) != me
-    if driven and _lease_alive(
-        row.driver_host, row.driver_pid, row.driver_heartbeat_at, now, LEASE_TIMEOUT_S
-    ):
-        beat = row.driver_heartbeat_at
-        alive = "" if beat is None else f", alive {(now - beat).total_seconds():.0f} s ago"
+    now, beat = _now(), row.driver_heartbeat_at
+    driven = row.driver_host is not None and (row.driver_host, row.driver_pid) != _me()
+    if driven and _lease_alive(row.driver_host, row.driver_pid, beat, now, LEASE_TIMEOUT_S):
         raise SweepDrivenError(
-            f"sweep {name!r} is being run by process {row.driver_pid} on {row.driver_host}{alive}; "
-            "it trains the sweep's trials: let it finish (`navrl sweep show` follows it), or stop it "
-            "(Ctrl-C) and run this again"
+            f"sweep {name!r} is being run by process {row.driver_pid} on {row.driver_host}"
+            f"{_alive_ago(beat, now)}; it trains the sweep's trials: let it finish (`navrl sweep show` "
+            "follows it), or stop it (Ctrl-C) and run this again"
         )
-    row.driver_host, row.driver_pid, row.driver_heartbeat_at = *me, now
+    row.driver_host, row.driver_pid, row.driver_heartbeat_at = *_me(), now
 
 
 def renew_driver(session: Session, name: str, *, url: str) -> None:
     """The driver's heartbeat; SweepDrivenError when another process took the sweep over."""
     row = _sweep_row(session, name, url=url, lock=True)
-    if (row.driver_host, row.driver_pid) != (socket.gethostname(), os.getpid()):
+    if (row.driver_host, row.driver_pid) != _me():
         raise SweepDrivenError(
             f"sweep {name!r} was taken over by process {row.driver_pid} on {row.driver_host} "
             "(this driver's lease had lapsed); this one stops"
@@ -215,5 +208,5 @@ def renew_driver(session: Session, name: str, *, url: str) -> None:
 def release_driver(session: Session, name: str, *, url: str) -> None:
     """This process no longer drives sweep ``name`` (a no-op where it did not)."""
     row = _sweep_row(session, name, url=url, lock=True)
-    if (row.driver_host, row.driver_pid) == (socket.gethostname(), os.getpid()):
+    if (row.driver_host, row.driver_pid) == _me():
         row.driver_host, row.driver_pid, row.driver_heartbeat_at = None, None, None
