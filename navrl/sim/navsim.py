@@ -23,6 +23,7 @@ from navrl.sim.task import (
     LAYOUT_ATTEMPTS,
     FreeSpace,
     check_task_fits,
+    clearance_reach_m,
     free_space,
     no_room_error,
     reward,
@@ -34,8 +35,8 @@ from navrl.sim.worlds import (
     WALL_THICKNESS_M,
     Layout,
     check_world_files,
-    clearance_grid,
     draw_layout,
+    fixed_clearance,
     get_world,
     grid_centers,
     with_layout_clearance,
@@ -114,12 +115,11 @@ class NavSim:
         self._build_tiles()
 
         # free_space compares clearances with at most this; farther cells need no exact value.
-        self._clearance_reach_m = robot.radius_m + task.clearance_m + GRID_RESOLUTION_M
+        self._clearance_reach_m = clearance_reach_m(config)
         self._fixed_clearance = []
         self._fixed_space = []
         for world in self.worlds:
-            fixed_boxes, fixed_cylinders = [*world.walls, *world.boxes], list(world.cylinders)
-            clearance = clearance_grid(world, fixed_boxes, fixed_cylinders, self._clearance_reach_m)
+            clearance = fixed_clearance(world, self._clearance_reach_m)
             self._fixed_clearance.append(clearance)
             self._fixed_space.append(free_space(clearance, world, robot.radius_m, task.clearance_m))
         reward_cfg = config.reward

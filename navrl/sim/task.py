@@ -17,7 +17,14 @@ from scipy import ndimage
 
 from navrl.config import RewardConfig, SimConfig
 from navrl.errors import ConfigError, NavrlError
-from navrl.sim.worlds import GRID_RESOLUTION_M, World, grid_centers
+from navrl.sim.worlds import (
+    GRID_RESOLUTION_M,
+    World,
+    draw_layout,
+    fixed_clearance,
+    grid_centers,
+    with_layout_clearance,
+)
 
 START_ATTEMPTS = 20
 """Start cells tried per layout before the layout is redrawn."""
@@ -118,17 +125,21 @@ def sample_start_goal(
     return None
 
 
+def clearance_reach_m(config: SimConfig) -> float:
+    """How far a clearance grid must be exact: past the largest clearance :func:`free_space`
+    compares with (the robot's radius plus the task's clearance), by a cell."""
+    return config.robot.radius_m + config.task.clearance_m + GRID_RESOLUTION_M
+
+
 def check_room(config: SimConfig, world: World, *, layouts: int = 20) -> None:
     """Raise :func:`no_room_error` when none of ``layouts`` layouts of ``world`` (drawn from a
     fixed seed) has a start and a goal that fit the task: checked before a run is stored, so
     that a world without room is refused then, not when training starts. (An episode tries
     LAYOUT_ATTEMPTS layouts; a world that passes here with some layouts to spare is far from
     running out of them.)"""
-    from navrl.sim.worlds import clearance_grid, draw_layout, with_layout_clearance
-
     robot, task = config.robot, config.task
-    reach = robot.radius_m + task.clearance_m + GRID_RESOLUTION_M
-    fixed = clearance_grid(world, [*world.walls, *world.boxes], list(world.cylinders), reach)
+    reach = clearance_reach_m(config)
+    fixed = fixed_clearance(world, reach)
     rng = np.random.default_rng(0)
     for _ in range(layouts if world.n_random else 1):
         layout = draw_layout(world, rng)

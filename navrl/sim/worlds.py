@@ -282,6 +282,12 @@ def clearance_grid(
     return dist
 
 
+def fixed_clearance(world: World, reach_m: float) -> np.ndarray:
+    """:func:`clearance_grid` of the world's own geometry — walls, fixed boxes and cylinders —
+    exact below ``reach_m``; a layout's random obstacles lower it (:func:`with_layout_clearance`)."""
+    return clearance_grid(world, [*world.walls, *world.boxes], list(world.cylinders), reach_m)
+
+
 def with_layout_clearance(base: np.ndarray, world: World, layout: Layout, reach_m: float) -> np.ndarray:
     """``base`` (H, W) lowered by the distance to the layout's random obstacles.
 
