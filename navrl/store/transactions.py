@@ -34,6 +34,12 @@ OUTAGE_BACKOFF_S = 0.5
 """The first wait before trying again after the server did not answer."""
 
 
+def _outage_wait_s(outages: int) -> float:
+    """The wait before trying again after the ``outages``-th time in a row that the server did
+    not answer: a server restarts in seconds, not milliseconds — from 0.5 s, doubling to 5 s."""
+    return min(OUTAGE_BACKOFF_S * 2 ** min(outages - 1, 4), 10 * OUTAGE_BACKOFF_S)
+
+
 def open_engine(
     url: str,
     *,
@@ -51,9 +57,8 @@ def open_engine(
     delay = backoff_s
     jitter = random.Random(secrets.randbits(64))  # not the global generator (see Store._rng)
     first_try = time.monotonic()
-    attempt = 0
+    busy, outages = 0, 0
     while True:
-        attempt += 1
         engine = _create_engine(url, busy_timeout_s=busy_timeout_s)
         try:
             with engine.connect() as connection:
@@ -69,12 +74,13 @@ def open_engine(
             # Processes opening a brand-new file at once race for the lock that switches it
             # to WAL mode and creates the schema; SQLite reports the loser busy without
             # waiting. Measured: 8 processes, one failed under load. Try again.
-            if attempt < max_attempts and _is_transient(exc):
+            if _is_transient(exc) and (busy := busy + 1) < max_attempts:
                 time.sleep(delay * (0.5 + jitter.random()))
                 delay = min(2 * delay, max_backoff_s)
                 continue
             if _unreachable(exc) and time.monotonic() - first_try < wait_for_server_s:
-                time.sleep(OUTAGE_BACKOFF_S * (0.5 + jitter.random()))  # a server restarting
+                outages += 1
+                time.sleep(_outage_wait_s(outages) * (0.5 + jitter.random()))  # a server restarting
                 continue
             raise _open_error(exc, url) from None
         except SQLAlchemyError as exc:
@@ -156,9 +162,7 @@ class Transactions:
                     raise StoreUnreachableError(
                         f"{exc}; gave up after {now - outage_since:.0f} s of trying again"
                     ) from exc
-                # A server restarts in seconds, not milliseconds: waits from 0.5 s, doubling to 5 s.
-                wait = min(OUTAGE_BACKOFF_S * 2 ** min(outages - 1, 4), 10 * OUTAGE_BACKOFF_S)
-                time.sleep(wait * (0.5 + self._rng.random()))
+                time.sleep(_outage_wait_s(outages) * (0.5 + self._rng.random()))
                 continue
             time.sleep(delay * (0.5 + self._rng.random()))  # jitter: waiting writers do not retry in step
             delay = min(2 * delay, self._max_backoff_s)
