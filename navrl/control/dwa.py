@@ -12,8 +12,10 @@ are the obstacles. An arc is admissible when its first ``min_free_s`` keep the r
 is driven for one control period: ``progress`` is the reduction of the distance to the goal
 along the arc (its nearest point to the goal) over v_max · horizon, ``heading`` is
 1 − |bearing of the goal from the arc's end| / π, ``free`` is the share of the arc before its
-first contact. Turning on the spot never collides (the robot is a disc), so some arc is
-always admissible. The arcs are the same every step: their points are computed once, and a
+first contact. Turning on the spot never collides (the robot is a disc), so with v_min = 0
+some arc is always admissible; where none is (v_min > 0, every arc blocked) the robot drives
+the best scored of the arcs that stay free longest. Reversing arcs (v_min < 0) are traced
+backwards and checked like the others. The arcs are the same every step: their points are computed once, and a
 step is one matrix product of arc points against scan points per robot.
 
 Shape suffixes: B robots, C candidates, K points per arc, L beams.
@@ -121,6 +123,11 @@ class DWAController:
 
     def scores(self, obs_BO: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(score_BC, with -inf for the inadmissible arcs; first contact index_BC)."""
+        score_BC, contact_BC, admissible_BC = self._scored(obs_BO)
+        return np.where(admissible_BC, score_BC, -np.inf), contact_BC
+
+    def _scored(self, obs_BO: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(score_BC of every arc, first contact index_BC, admissible_BC)."""
         cfg = self.config
         ranges_BL, goal_B2 = self.sensing.decode(obs_BO)
         contact_BC = self.first_contact(ranges_BL)
@@ -149,11 +156,15 @@ class DWAController:
             + cfg.clearance_weight * free_BC
             + cfg.speed_weight * speed_C[None, :]
         )
-        admissible_BC = (contact_BC >= self._free_k) | (self.v_C[None, :] <= 0.0)
-        return np.where(admissible_BC, score_BC, -np.inf), contact_BC
+        on_the_spot_C = np.abs(self.v_C) < 1e-12  # a disc turning in place touches nothing new
+        return score_BC, contact_BC, (contact_BC >= self._free_k) | on_the_spot_C[None, :]
 
     def commands(self, obs_BO: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(v_B, ω_B): the best admissible arc of each robot."""
-        score_BC, _ = self.scores(obs_BO)
-        best_B = score_BC.argmax(axis=1)
+        """(v_B, ω_B): the best admissible arc of each robot; with none admissible, the best
+        scored of the arcs whose first contact comes latest."""
+        score_BC, contact_BC, admissible_BC = self._scored(obs_BO)
+        latest_BC = contact_BC == contact_BC.max(axis=1, keepdims=True)
+        blocked_B = ~admissible_BC.any(axis=1)
+        choice_BC = np.where(blocked_B[:, None], latest_BC, admissible_BC)
+        best_B = np.where(choice_BC, score_BC, -np.inf).argmax(axis=1)
         return self.v_C[best_B], self.w_C[best_B]
