@@ -53,6 +53,10 @@ TASK_METRICS = {
 """The figures of an episode that only some task has (the engine's ``info`` keys), described."""
 
 
+class EvaluationStopped(Exception):
+    """An evaluation given up when its ``stop`` asked (Ctrl-C while a planner's run validates)."""
+
+
 class PolicyOutput(NamedTuple):
     """What a policy may return instead of bare actions: the actions and per-robot extras
     (name -> (N, K) array, e.g. ``q_values``) that an :class:`EpisodeObserver` sees."""
@@ -343,8 +347,10 @@ class Evaluator:
         seed: int,
         deterministic: bool = True,
         observer: EpisodeObserver | None = None,
+        stop: Callable[[], object] | None = None,
     ) -> EvalResult:
-        """What :func:`evaluate_policy` returns, on this evaluator's NavSim."""
+        """What :func:`evaluate_policy` returns, on this evaluator's NavSim; raises
+        :class:`EvaluationStopped` at the first step after ``stop()`` turns true."""
         if episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {episodes}")
         if self._parts:
@@ -353,7 +359,8 @@ class Evaluator:
                     "an observer watches the episodes of one world; evaluate a mix world by world"
                 )
             parts = [
-                p.run(policy, episodes=episodes, seed=seed, deterministic=deterministic) for p in self._parts
+                p.run(policy, episodes=episodes, seed=seed, deterministic=deterministic, stop=stop)
+                for p in self._parts
             ]
             return EvalResult(
                 world=self.sim_config.world_label,
@@ -377,6 +384,8 @@ class Evaluator:
             book.start(i)
         obs = sim.observations()
         while book.busy():
+            if stop is not None and stop():
+                raise EvaluationStopped
             actions = policy(obs)
             extras: dict[str, np.ndarray] = {}
             if isinstance(actions, PolicyOutput):

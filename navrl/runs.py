@@ -267,10 +267,21 @@ def start_training(store: Store, run: Run, *, resume: bool, steps: int | None = 
     the checkpoint cannot be loaded the claim is given back and nothing else was changed —
     the plan, the metrics and the checkpoints stay as they were.
     """
+    from navrl.learners.registry import ALGORITHMS
+
     planned = run.steps_planned if steps is None else steps
     owned = owned_elsewhere(run, "resume" if resume else "train")
     if owned is not None:  # checked again, atomically, when the run is claimed below
         raise RunOwnedError(owned)
+    known = ALGORITHMS.get(run.algo)  # an unknown one fails on its stored config below
+    plans = known is not None and known.plans
+    if plans and (steps is not None or run.status == "finished"):
+        done = "has finished" if run.status == "finished" else f"is {run.status}"
+        again = f"`navrl resume {run.id}` plans it again" if run.status != "finished" else "it is done"
+        raise NavrlError(
+            f"run {run.id} ({run.name}) {done}: {run.algo} plans once rather than training for steps, "
+            f"so there is nothing to train further ({again}; `navrl eval {run.id}` measures it)"
+        )
     if steps is not None and steps > MAX_INT:
         raise NavrlError(f"--steps: {steps:.3g} is too large (at most {MAX_INT:,})")
     if steps is not None and steps <= run.steps_done:
@@ -296,7 +307,8 @@ def start_training(store: Store, run: Run, *, resume: bool, steps: int | None = 
     run = store.update_status(run.id, "running")  # the lease; refused while another process owns it
     trainer = None
     try:
-        checkpoint = store.latest_checkpoint(run.id)
+        # A planner's run keeps nothing half-planned: an interrupted one plans again from scratch.
+        checkpoint = None if plans else store.latest_checkpoint(run.id)
         trainer = Trainer(store, run)
         if checkpoint is None:
             trainer.start_fresh()
@@ -308,7 +320,7 @@ def start_training(store: Store, run: Run, *, resume: bool, steps: int | None = 
         # A user's `navrl eval` of a checkpoint past it stays (the steps replayed remake it).
         from navrl.evaluate import VALIDATION_SEED_OFFSET
 
-        restart = 0 if checkpoint is None else checkpoint.step
+        restart = (-1 if plans else 0) if checkpoint is None else checkpoint.step  # -1: a plan's step 0 too
         trainer.run = store.rewind(run.id, restart, trainer_seeds_from=VALIDATION_SEED_OFFSET)
     except BaseException:  # an error, or a KeyboardInterrupt before any signal handler is in place
         if trainer is not None:

@@ -31,7 +31,7 @@ from navrl.checkpoints import (
 )
 from navrl.config import MAX_ENVS
 from navrl.errors import NavrlError
-from navrl.evaluate import EvalResult, Evaluator, train_seed, validation_seed
+from navrl.evaluate import EvalResult, EvaluationStopped, Evaluator, train_seed, validation_seed
 from navrl.finetune import start_from_source
 from navrl.learners.mirror import Mirror
 from navrl.learners.registry import algorithm
@@ -381,10 +381,13 @@ class Trainer:
         self._logger.log(loop.step, rows)
         loop.window = Window()
 
-    def _evaluate(self) -> EvalResult:
+    def _evaluate(self, stop: StopFlag | None = None) -> EvalResult:
         cfg = self.cfg.train
         result = self.evaluator.run(
-            greedy_policy(self.learner), episodes=cfg.eval_episodes, seed=validation_seed(cfg.seed)
+            greedy_policy(self.learner),
+            episodes=cfg.eval_episodes,
+            seed=validation_seed(cfg.seed),
+            stop=None if stop is None else stop.__bool__,
         )
         loop = self.loop
         loop.last_eval_step = loop.step
@@ -437,7 +440,7 @@ class Trainer:
         stopped_early = False
         self.run = self.store.update_status(self.run.id, "running")
         if self.algorithm.plans:
-            return self._plan(started)
+            return self._plan(started, stop)
         last_beat = started
         try:
             while loop.step < total:
@@ -489,13 +492,16 @@ class Trainer:
         wall_s = time.perf_counter() - started
         return TrainResult(self.run.id, "finished", loop.step, result, wall_s, stopped_early=stopped_early)
 
-    def _plan(self, started: float) -> TrainResult:
+    def _plan(self, started: float, stop: StopFlag | None) -> TrainResult:
         """A planner's training: optimise, log the cost of every iteration (as step = iteration),
         store the plan as the final checkpoint, evaluate it on the validation episodes. A
-        planner's run counts iterations as its steps."""
+        planner's run counts iterations as its steps. ``stop`` set before the plan is stored
+        interrupts the run with nothing kept (`navrl resume` plans again)."""
         loop = self.loop
         try:
             result = self.learner.plan()
+            if stop:
+                raise EvaluationStopped
             planning_s = time.perf_counter() - started
             for iteration, cost in enumerate(result.costs):
                 self._logger.log(iteration, {"plan/cost": cost})
@@ -508,10 +514,14 @@ class Trainer:
                     "time/wall_s": planning_s,  # the training time of a planner: its planning
                 },
             )
-            evaluation = self._evaluate()
+            evaluation = self._evaluate(stop)
             self._checkpoint("final")
             self.store.update_run(self.run.id, steps_planned=loop.step)
             self.store.update_status(self.run.id, "finished", steps_done=loop.step)
+        except EvaluationStopped:
+            self._logger.flush()
+            self.store.update_status(self.run.id, "interrupted", steps_done=0)
+            return TrainResult(self.run.id, "interrupted", 0, None, time.perf_counter() - started)
         except BaseException:
             self._logger.flush()
             raise

@@ -3,8 +3,14 @@ hand-made scans, their limits, and their runs through the CLI like any other."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +21,9 @@ from navrl.control.dwa import DWAController, Sensing
 from navrl.control.gap import GapController
 from navrl.learners.reactive import DWAPlanner, GapPlanner
 from navrl.sim.env import NavSim
+from navrl.store import Store
 from tests.helpers import cli
+from tests.test_train_cli import metric_stream
 
 SIM = SimConfig()
 SENSING = Sensing.of(SIM)
@@ -84,6 +92,35 @@ def test_dwa_turns_away_from_a_wall_and_never_drives_into_it() -> None:
     assert np.all(np.isneginf(scores[0, straight_fast]))
 
 
+def _sensing(v_min_mps: float) -> Sensing:
+    return Sensing.of(dataclasses.replace(SIM, robot=dataclasses.replace(SIM.robot, v_min_mps=v_min_mps)))
+
+
+@pytest.mark.parametrize("bearing", [1.5, -1.5], ids=["goal-left", "goal-right"])
+def test_dwa_boxed_in_without_turning_on_the_spot_drives_the_freest_arc_toward_the_goal(bearing) -> None:
+    """v_min > 0 and returns all round: no arc is admissible, so the fallback decides (it used
+    to be candidate 0, a hard right turn, wherever the goal was)."""
+    reach = SIM.robot.radius_m + DWAConfig().margin_m
+    controller = DWAController(DWAConfig(), _sensing(0.1))
+    obs = observation(np.full(len(ANGLES), reach + 0.03), 3.0, bearing)
+    scores, contact = controller.scores(obs)
+    assert np.all(np.isneginf(scores))
+    v, w = controller.commands(obs)
+    chosen = (controller.v_C == v[0]) & (controller.w_C == w[0])
+    assert contact[0, chosen][0] == contact[0].max()
+    assert np.sign(w[0]) == np.sign(bearing)
+
+
+def test_dwa_does_not_reverse_into_a_return_behind_it() -> None:
+    reach = SIM.robot.radius_m + DWAConfig().margin_m
+    ranges = np.full(len(ANGLES), MAX_RANGE)
+    ranges[np.abs(np.abs(ANGLES) - math.pi) < 0.5] = reach + 0.02  # a wall just behind
+    controller = DWAController(DWAConfig(), _sensing(-0.3))
+    scores, _ = controller.scores(observation(ranges, 3.0, math.pi))  # the goal behind the wall
+    fast_back = controller.v_C <= -0.2
+    assert np.all(np.isneginf(scores[0, fast_back]))
+
+
 @pytest.mark.parametrize("kind", CONTROLLERS)
 def test_an_obstacle_on_one_side_is_passed_on_the_other(kind: str) -> None:
     ranges = np.full(len(ANGLES), MAX_RANGE)
@@ -138,6 +175,71 @@ def test_a_controller_run_is_a_run_like_any_other(tmp_path: Path, algo: str) -> 
     code, out = cli("export", "checkpoint", "dwa1", "-o", str(tmp_path / "d.onnx"), "--store", db)
     assert code == 1 and "fixed controller" in out and len(out.strip().splitlines()) == 1
     assert not (tmp_path / "d.onnx").exists()
+
+
+def test_a_finished_controller_run_is_refused_more_steps_and_stays_as_it_was(tmp_path: Path) -> None:
+    db = str(tmp_path / "d.db")
+    code, out = cli("train", "--algo", "gap", "--name", "g", "--set", "train.eval_episodes=2", "--store", db)
+    assert code == 0, out
+    with Store.open(db) as st:
+        before = st.get_run(1), metric_stream(st, 1)
+    for args in (["resume", "g", "--steps", "10"], ["resume", "g"], ["train", "g"]):
+        code, out = cli(*args, "--store", db)
+        assert code == 1 and len(out.strip().splitlines()) == 1, out
+        assert "gap plans once" in out and "navrl eval 1" in out and "--steps N" not in out
+    with Store.open(db) as st:
+        after = st.get_run(1), metric_stream(st, 1)
+    assert after == before  # status, steps, the stored train.steps, every metric
+
+
+def test_an_interrupted_controller_run_plans_again_from_scratch(tmp_path: Path) -> None:
+    """A run whose process died after its plan was stored, before it was marked finished."""
+    db = str(tmp_path / "d.db")
+    code, out = cli("train", "--algo", "dwa", "--name", "d", "--set", "train.eval_episodes=2", "--store", db)
+    assert code == 0, out
+    with Store.open(db) as st:
+        finished = metric_stream(st, 1), [e.success_rate for e in st.list_evaluations(1)]
+        kinds = [c.kind for c in st.list_checkpoints(1)]
+        st.update_status(1, "running")  # as a resume claims it, then dies at once
+        st.update_status(1, "interrupted")
+    code, out = cli("resume", "d", "--store", db)
+    assert code == 0, out
+    with Store.open(db) as st:
+        assert st.get_run(1).status == "finished"
+        assert (metric_stream(st, 1), [e.success_rate for e in st.list_evaluations(1)]) == finished
+        assert [c.kind for c in st.list_checkpoints(1)] == kinds  # made again, not twice
+
+
+def _running(db: str) -> bool:
+    try:
+        with Store.open(db) as st:
+            return st.get_run(1).status == "running"
+    except Exception:  # not made yet
+        return False
+
+
+def test_ctrl_c_while_a_controller_validates_interrupts_it(tmp_path: Path) -> None:
+    db = str(tmp_path / "d.db")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "navrl.cli", "train", "--algo", "dwa", "--store", db,
+         "--set", "train.eval_episodes=1000"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )  # fmt: skip
+    deadline = time.monotonic() + 60
+    while not _running(db):
+        assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
+        time.sleep(0.2)
+    time.sleep(1.0)  # into the validation episodes
+    stopped_at = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert time.monotonic() - stopped_at < 10  # not after 1,000 episodes
+    assert "navrl resume 1" in err
+    with Store.open(db) as st:
+        run = st.get_run(1)
+        assert run.status == "interrupted" and run.steps_done == 0 and st.list_checkpoints(1) == []
 
 
 @pytest.mark.parametrize(

@@ -97,10 +97,13 @@ def _train_run(st, run, *, resume: bool, as_json: bool, steps: int | None = None
         with bar:
             result = train(trainer, stop)
     if result.status == "interrupted":
-        err_console.print(
-            f"interrupted at {result.step:,} steps; checkpoint saved. Continue with: navrl resume {run.id}",
-            highlight=False,
+        said = (
+            f"interrupted while planning; nothing was kept. Plan it again with: navrl resume {run.id}"
+            if trainer.algorithm.plans
+            else f"interrupted at {result.step:,} steps; checkpoint saved. "
+            f"Continue with: navrl resume {run.id}"
         )
+        err_console.print(said, highlight=False)
         if as_json:
             print_json({"id": run.id, "name": run.name, "status": result.status, "step": result.step})
         raise typer.Exit(INTERRUPTED_EXIT_CODE)

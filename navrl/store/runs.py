@@ -349,7 +349,8 @@ def delete_run(session: Session, ref: RunRef, *, url: str) -> Run:
 def rewind(session: Session, ref: RunRef, step: int, *, url: str, trainer_seeds_from: int | None) -> Run:
     """Delete what a run's training recorded after ``step`` — its metrics, checkpoints and
     evaluations (with ``trainer_seeds_from``: only those of eval seeds from it, the trainer's
-    own; a user's evaluations stay) —; its steps done become ``step``."""
+    own; a user's evaluations stay) —; its steps done become ``step`` (-1: everything, step 0's
+    records too, and 0 steps done)."""
     row = run_row(session, ref, url=url, lock=True)
     _check_owner(row, "rewind")
     trainers = true() if trainer_seeds_from is None else models.Evaluation.eval_seed >= trainer_seeds_from
@@ -359,5 +360,5 @@ def rewind(session: Session, ref: RunRef, step: int, *, url: str, trainer_seeds_
         (models.Checkpoint, models.Checkpoint.step > step),
     ):
         session.execute(delete(table).where(table.run_id == row.id, condition))
-    row.steps_done = step
+    row.steps_done = max(step, 0)
     return _run_dc(row)

@@ -279,14 +279,15 @@ class Store:
 
     def rewind(self, ref: RunRef, step: int, *, trainer_seeds_from: int | None = None) -> Run:
         """Forget everything a run's training recorded after ``step`` and set its steps done to
-        ``step``; with ``trainer_seeds_from``, of its evaluations only those whose eval seed is
+        ``step`` (-1: all of it, 0 steps done; a planner plans again from scratch); with
+        ``trainer_seeds_from``, of its evaluations only those whose eval seed is
         from there on (the trainer's periodic ones), keeping those a user asked for (their
         checkpoint, if rewound, is then none: training again remakes it).
 
         Resuming from a checkpoint at ``step`` after a crash replays the steps after it;
         rewinding first lets them be logged again exactly as an uninterrupted run would.
         """
-        step = _as_int(step, "step")
+        step = _as_int(step, "step", minimum=-1)
         return self._write(
             lambda s: runs.rewind(s, ref, step, url=self.url, trainer_seeds_from=trainer_seeds_from)
         )
