@@ -368,6 +368,20 @@ def _working_s(wall: MetricSeries, success: MetricSeries) -> float | None:
     return float(sum(v for s, v in zip(wall.steps, wall.values, strict=True) if s <= step))
 
 
+def _before_last_stage(store: Store, run: Run) -> float:
+    """The last step a curriculum run logged in an earlier stage than its last (its periodic
+    evaluations up to there validate other tasks, even in the same world); -1 without a
+    curriculum, infinity when the run never reached its last stage."""
+    stages = len((run.config.get("train") or {}).get("curriculum") or ())
+    if stages < 2:
+        return -1
+    series = store.metric_history(run.id, "curriculum/stage")
+    earlier = [step for step, stage in zip(series.steps, series.values, strict=True) if stage < stages]
+    if series.values and max(series.values) < stages:
+        return math.inf
+    return max(earlier, default=-1)
+
+
 def _score_run(store: Store, run: Run, metric: str) -> dict[str, Any]:
     evaluations = store.list_evaluations(run.id)
     periodic = [e for e in evaluations if is_validation(e)]
@@ -375,7 +389,8 @@ def _score_run(store: Store, run: Run, metric: str) -> dict[str, Any]:
     # path as its world), from the last periodic evaluation: with a curriculum, the run's task is
     # its last stage's.
     own = periodic[-1].world if periodic else run.world
-    periodic = [e for e in periodic if e.world == own]
+    after = _before_last_stage(store, run)
+    periodic = [e for e in periodic if e.world == own and e.step > after]
     tests = [e for e in evaluations if is_test(e) and e.world == own]
     wall = store.metric_history(run.id, "time/wall_s")
     return {

@@ -302,6 +302,8 @@ def _set_dotted(data: dict[str, Any], dotted: str, value: Any, prefix: str = "")
             _deep_update(node[part], copy.deepcopy(dict(value)))
         else:
             node[part] = value
+    if prefix + dotted == "sim.world" and isinstance(node, dict) and node.get("worlds"):
+        node["worlds"] = []  # one world named after a mix (--world over a config file's): it wins
 
 
 def apply_overrides(cfg: C, overrides: Mapping[str, Any] | Iterable[str], *, prefix: str = "") -> C:
@@ -633,7 +635,8 @@ class SimConfig:
     or a mix of them separated by commas ('boxes,maze,warehouse': equal weights)."""
     worlds: tuple[tuple[str, float], ...] = ()
     """A weighted mix of worlds, (world, weight) pairs, e.g. [["boxes", 1], ["maze", 2]]: each
-    episode of each robot draws its world with these odds. Set, it replaces world."""
+    episode of each robot draws its world with these odds. Set, it replaces world; a later
+    sim.world (--world, a curriculum stage's) replaces the mix."""
     world_files: tuple[tuple[str, str], ...] = ()
     """Set by navrl when the run is created: (path, sha256) of each world file the run drives
     in, checked whenever its world is built (an edited file would make other episodes)."""
@@ -938,9 +941,11 @@ class ScheduleConfig:
         return self.end + (self.start - self.end) * math.exp(-step / self.decay_steps)
 
     def step_at(self, value: float) -> int:
-        """The first env step at which the schedule has come to ``value`` (0 at or above its
-        start); a ValueError names why it never does (constant, rising, or below its end)."""
-        if value >= self.start:
+        """The first env step at which the schedule has come to ``value`` (0 at its start); a
+        ValueError names why it never does (above its start, constant, rising, below its end)."""
+        if value > self.start:
+            raise ValueError(f"it starts at {self.start:g}, below {value:g} ('restart' enters at its start)")
+        if value == self.start:
             return 0
         if self.kind == "constant" or self.end >= self.start:
             raise ValueError(f"it does not decay ({self.kind}, start {self.start:g}, end {self.end:g})")
@@ -1575,6 +1580,11 @@ class RunConfig:
             self.action == needed,
             key,
             f"{self.algo} needs {needed} actions, got {self.action!r} (set {key}={needed})",
+        )
+        require(
+            not (self.env == "swingup" and self.train.curriculum),
+            "train.curriculum",
+            "its stages change the navigation task (sim.* settings); env 'swingup' has no stages",
         )
         require(
             not (self.env == "swingup" and self.train.mirror),

@@ -115,7 +115,10 @@ def _shapes(cfg: RunConfig) -> dict[str, tuple[str, Any]]:
     if cfg.env == "nav":
         from navrl.sim.robot import ObsLayout
 
-        obs = ("sim.lidar.n_beams, sim.observation.last_command", ObsLayout.of(cfg.sim).size)
+        obs = (
+            "sim.lidar.n_beams, sim.observation.last_command, sim.observation.history",
+            ObsLayout.of(cfg.sim).size,
+        )
         if cfg.action == "discrete":
             actions = ("sim.discrete_actions", len(cfg.sim.discrete_actions))
         else:
@@ -141,6 +144,14 @@ def _check_shapes(source: RunConfig, cfg: RunConfig, label: str) -> None:
             )
 
 
+_REWARD_KEYS = {
+    "nav": ("sim.reward",),
+    # the swing-up's reward: the pole tip's distance (its length), the track's end and its penalty
+    "swingup": ("swingup.plant.pole_length_m", "swingup.track_limit_m", "swingup.off_track_reward"),
+}
+"""The settings a stored transition's reward was computed with, by env."""
+
+
 def _check_replay(source: RunConfig, cfg: RunConfig, label: str, part: str, step: int) -> None:
     if part != "state":
         raise NavrlError(
@@ -149,9 +160,10 @@ def _check_replay(source: RunConfig, cfg: RunConfig, label: str, part: str, step
         )
     if not getattr(algorithm(cfg.algo).settings(cfg).replay, "enabled", True):
         raise NavrlError(f"--init-replay: this run has no replay buffer ({cfg.algo}.replay.enabled=false)")
-    section = "sim.reward" if cfg.env == "nav" else "swingup.reward"
-    keys = [f"{cfg.algo}.{key}" for key in _REPLAY_KEYS] + [section]
-    theirs, ours = flatten(to_dict(source)), flatten(to_dict(cfg))
+    keys = [f"{cfg.algo}.{key}" for key in _REPLAY_KEYS] + list(_REWARD_KEYS[cfg.env])
+    # The source's newest transitions are its last stage's; this run learns from them first.
+    first = replace(cfg, sim=cfg.stage_task(0)) if cfg.env == "nav" else cfg
+    theirs, ours = flatten(to_dict(source.final())), flatten(to_dict(first))
     differ = sorted(k for k in ours if k.startswith(tuple(keys)) and theirs.get(k) != ours[k])
     if differ:
         raise NavrlError(

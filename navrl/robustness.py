@@ -103,14 +103,17 @@ def evaluate_robustness(
             "navigation robot's sensor and drive"
         )
     store.check_writable(run.id)  # before the episodes, not after them
+    perturbed = [(p.name, p.settings(cfg.sim)) for p in STANDARD]
+    for name, settings in perturbed:  # every one possible for this run, before any episode
+        try:
+            apply_overrides(cfg, settings)
+        except NavrlError as exc:
+            raise NavrlError(
+                f"--robustness: '{name}' cannot be applied to run {run.id} ({run.name}): {exc}"
+            ) from None
     rows = [Condition("nominal", {}, evaluate_under(loaded, {}, episodes=episodes, seed=seed))]
-    for perturbation in STANDARD:
-        settings = perturbation.settings(cfg.sim)
-        rows.append(
-            Condition(
-                perturbation.name, settings, evaluate_under(loaded, settings, episodes=episodes, seed=seed)
-            )
-        )
+    for name, settings in perturbed:
+        rows.append(Condition(name, settings, evaluate_under(loaded, settings, episodes=episodes, seed=seed)))
     try:
         for row in [*rows[1:], rows[0]]:  # the nominal one last: `runs list` shows the last evaluation
             conditions = None if row.name == "nominal" else {"name": row.name, "settings": row.settings}

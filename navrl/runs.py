@@ -151,6 +151,9 @@ def checked_config(
         from navrl.sim.swingup import OBS_SIZE
 
         check_memory(cfg, OBS_SIZE, len(cfg.swingup.discrete_forces_n) if cfg.action == "discrete" else 1)
+        from navrl.learners.registry import algorithm
+
+        algorithm(cfg.algo).check(cfg, OBS_SIZE)
     return cfg if store is None else _pinned(store, cfg)
 
 
@@ -185,7 +188,7 @@ def _checked_nav(cfg):
 
     from navrl.checkpoints import check_memory
     from navrl.config import apply_overrides
-    from navrl.sim.robot import ObsLayout
+    from navrl.sim.robot import ObsLayout, mirror_symmetry
 
     if cfg.train.curriculum:
         from navrl.learners.registry import algorithm
@@ -212,7 +215,14 @@ def _checked_nav(cfg):
         ):
             raise NavrlError(
                 f"{where}: changes the observation or action shapes (sim.lidar.n_beams, "
-                "sim.observation.last_command, sim.discrete_actions); one network learns every stage"
+                "sim.observation.last_command, sim.observation.history, sim.discrete_actions); one "
+                "network learns every stage"
+            )
+        if cfg.train.mirror and mirror_symmetry(sim) != mirror_symmetry(cfg.sim):
+            raise NavrlError(
+                f"{where}: changes the task's mirror image (the order of sim.discrete_actions, or the "
+                "lidar's beams: sim.lidar.fov_rad, n_beams); train.mirror learns every stage through "
+                "the run's own"
             )
         kept = [item for item in stage.settings if item.partition("=")[0].strip() not in fixes]
         made = [

@@ -80,7 +80,8 @@ settings = ["sim.world=boxes,maze"]
     db = str(tmp_path / "runs.db")
     args = ("--config", cfg, "--seed", "3", "--store", db)
     assert cli("train", *args, "--steps", "1600", "--name", "whole")[0] == 0
-    assert cli("train", *args, "--steps", "400", "--name", "split")[0] == 0  # stopped inside stage 1
+    code, out = cli("train", *args, "--steps", "400", "--name", "split")  # stopped inside stage 1
+    assert code == 0 and "ended in stage 1 of 2 of its curriculum" in out, out
     assert cli("resume", "split", "--steps", "800", "--store", db)[0] == 0  # the promotion falls in here
     assert cli("resume", "split", "--steps", "1600", "--store", db)[0] == 0
     with open_store(db) as store:
@@ -95,6 +96,20 @@ settings = ["sim.world=boxes,maze"]
     assert states[0]["loop"]["stage"] == states[1]["loop"]["stage"] == 1
     for name, tensor in states[0]["learner"]["q_net"].items():
         assert tensor.equal(states[1]["learner"]["q_net"][name]), name
+
+
+def test_compare_scores_a_curriculum_run_on_its_last_stage_in_the_same_world(tmp_path: Path):
+    """An easy first stage in the run's own world: its evaluations are not the run's."""
+    easy = '["sim.task.goal_radius_m=2.9", "sim.task.min_goal_distance_m=0.0"]'
+    cfg = _config(tmp_path, f"[[train.curriculum]]\nsettings = {easy}\nmax_steps = 400\n[[train.curriculum]]")
+    db = str(tmp_path / "runs.db")
+    assert cli("train", "--config", cfg, "--steps", "1200", "--store", db)[0] == 0
+    with open_store(db) as store:
+        steps = [(e.step, e.success_rate) for e in store.list_evaluations(1)]
+    assert steps[0][0] == 400 and steps[0][1] > max(rate for _, rate in steps[1:])  # the easy stage's
+    code, out = cli("compare", "1", "--eval", "best", "--store", db, "--json")
+    assert code == 0, out
+    assert json.loads(out)["runs"][0]["best"]["step"] > 400, out
 
 
 def test_evaluation_of_a_curriculum_run_is_in_its_last_stage(tmp_path: Path):
@@ -154,6 +169,16 @@ settings = ["sim.world=pillars"]
         (
             'algo = "dwa"\n[[train.curriculum]]\nsettings = ["sim.world=empty"]',
             "dwa does not learn from episodes",
+        ),
+        (
+            'env = "swingup"\n[[train.curriculum]]\nsettings = ["sim.world=empty"]\nmax_steps = 10\n'
+            "[[train.curriculum]]",
+            "env 'swingup' has no stages",
+        ),
+        (  # the same actions in another order: another mirror image of each
+            '[[train.curriculum]]\nsettings = ["sim.discrete_actions=[[1.0, 0.0], [1.0, -0.5], [1.0, 0.5], '
+            '[1.0, -1.0], [1.0, 1.0], [0.2, -1.0], [0.2, 1.0]]"]\nmax_steps = 10\n[[train.curriculum]]',
+            "train.curriculum[0]: changes the task's mirror image",
         ),
     ],
 )

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -131,7 +132,7 @@ def test_exploration_restarts_or_continues_where_the_source_stood(tmp_path: Path
     [
         (dict(kind="linear", start=1.0, end=0.05, decay_steps=40_000), 0.5, 21_053),
         (dict(kind="linear", start=1.0, end=0.05, decay_steps=40_000), 0.05, 40_000),
-        (dict(kind="linear", start=1.0, end=0.05, decay_steps=40_000), 1.5, 0),
+        (dict(kind="linear", start=1.0, end=0.05, decay_steps=40_000), 1.0, 0),
         (dict(kind="exponential", start=1.0, end=0.0, decay_steps=1000), math.exp(-2), 2000),
         (dict(kind="constant", start=0.3), 0.3, 0),
     ],
@@ -267,6 +268,10 @@ def test_run_names_may_hold_colons():
             "init.exploration=0.01: dqn.epsilon cannot be entered there: it never comes down to 0.01",
         ),
         (
+            ["--init-from", "src", "--set", "init.exploration=1.5"],
+            "init.exploration=1.5: dqn.epsilon cannot be entered there: it starts at 1, below 1.5",
+        ),
+        (
             ["--init-from", "src", "--set", "dqn.epsilon.kind=constant", "--set", "init.exploration=0.2"],
             "init.exploration=0.2: dqn.epsilon cannot be entered there: it does not decay",
         ),
@@ -314,3 +319,30 @@ def test_compare_groups_fine_tuned_runs_apart_from_fresh_ones(tmp_path: Path, fa
     names = {r["id"]: r["name"] for r in data["runs"]}
     groups = {g["label"]: sorted(names[i] for i in g["runs"]) for g in data["groups"]}
     assert groups == {"init.fine_tuned=false": ["src-1", "src-2"], "init.fine_tuned=true": ["ft-1", "ft-2"]}
+
+
+def test_the_replay_check_reads_the_reward_that_made_the_transitions():
+    """A curriculum source's newest transitions are its last stage's; the swing-up's reward
+    settings are its own (there is no swingup.reward section to compare)."""
+    from navrl.config import build_run_config
+    from navrl.errors import NavrlError
+    from navrl.finetune import _check_replay
+
+    staged = [{"settings": ["sim.world=empty"], "max_steps": 10}, {"settings": [_GEODESIC]}]
+    source = build_run_config(options={"train.curriculum": staged})
+    _check_replay(source, build_run_config(overrides=[_GEODESIC]), "src", "state", 10)  # the same reward
+    with pytest.raises(NavrlError, match=re.escape("made with other sim.reward.progress.distance")):
+        _check_replay(source, build_run_config(), "src", "state", 10)
+    swing = {"env": "swingup", "algo": "dqn"}
+    for setting in ("swingup.off_track_reward=-5", "swingup.plant.pole_length_m=1.2"):
+        with pytest.raises(NavrlError, match=re.escape(f"made with other {setting.partition('=')[0]}")):
+            _check_replay(
+                build_run_config(options=swing),
+                build_run_config(options=swing, overrides=[setting]),
+                "s",
+                "state",
+                1,
+            )
+
+
+_GEODESIC = "sim.reward.progress.distance=geodesic"

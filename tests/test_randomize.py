@@ -155,6 +155,12 @@ def test_robustness_evaluates_every_perturbation_and_stores_them(tmp_path: Path,
     assert named == [*(p.name for p in STANDARD), None, None]  # the nominal one last, then plain eval
     code, out = cli("eval", "r", "--robustness", "--episodes", "2", "--store", db)
     assert code == 0 and "latency 2 periods" in out and "vs nominal" in out, out
+    code, out = cli("runs", "show", "r", "--store", db, "--json")
+    shown = [e for e in json.loads(out)["evaluations"] if e["eval_seed"] == rows[0]["eval_seed"]]
+    assert [None if e["conditions"] is None else e["conditions"]["name"] for e in shown][:2] == [
+        STANDARD[0].name,
+        STANDARD[1].name,
+    ]
     code, out = cli("compare", "r", "--eval", "test", "--store", db, "--json")
     assert json.loads(out)["runs"][0]["test"]["episodes"] == 2  # the nominal row, not a perturbed one
 
@@ -190,6 +196,18 @@ def test_robustness_refuses_what_it_does_not_do(tmp_path: Path, fast: Path, args
     stored_run(db, steps=1000, config=fast, name="r", overrides=["sim.task.max_steps=60"])
     code, out = cli("eval", "r", "--robustness", *args, "--store", db)
     assert code == 1 and needle in out and len(out.strip().splitlines()) == 1, out
+
+
+def test_a_perturbation_past_a_limit_is_refused_before_any_episode(tmp_path: Path, fast: Path):
+    db = str(tmp_path / "runs.db")
+    stored_run(db, steps=1000, config=fast, name="r", overrides=["sim.robot.latency_steps=19"])
+    with open_store(db) as store:
+        before = len(store.list_evaluations("r"))
+    code, out = cli("eval", "r", "--robustness", "--episodes", "2", "--store", db)
+    assert code == 1 and len(out.strip().splitlines()) == 1, out
+    assert "'latency 2 periods' cannot be applied to run 1 (r)" in out and "latency_steps" in out, out
+    with open_store(db) as store:
+        assert len(store.list_evaluations("r")) == before
 
 
 def test_robustness_of_a_swing_up_run_is_one_line(tmp_path: Path):

@@ -209,6 +209,10 @@ def test_a_swingup_run_split_by_resume_equals_the_uninterrupted_run(tmp_path: Pa
         ),
         (["--env", "swingup", "--set", "train.mirror=true"], "train.mirror"),
         (["--env", "moon"], "env: must be one of 'nav', 'swingup'"),
+        (
+            ["--env", "swingup", "--algo", "qlearning", "--set", "qlearning.bins=[3, 3]"],
+            "qlearning.bins: needs one entry per observation entry (5)",
+        ),
     ],
 )
 def test_settings_of_the_other_task_are_one_line_errors(tmp_path: Path, args, message) -> None:
@@ -216,6 +220,7 @@ def test_settings_of_the_other_task_are_one_line_errors(tmp_path: Path, args, me
     code, out = cli("train", *args, "--store", db)
     assert code == 1, out
     assert message in out and "Traceback" not in out and len(out.strip().splitlines()) == 1
+    assert not Path(db).exists()  # refused before a store is made: no dead `created` run
 
 
 def test_swingup_defaults_are_the_tasks_own() -> None:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from navrl.checkpoints import decode
-from navrl.config import SimConfig, apply_overrides
+from navrl.config import SimConfig, apply_overrides, build_run_config
 from navrl.errors import ConfigError
 from navrl.evaluate import evaluate_policy
 from navrl.runs import open_store
@@ -32,6 +32,25 @@ def test_a_mix_is_the_world_list_or_the_weighted_pairs():
     ]:
         with pytest.raises(ConfigError, match=needle):
             SimConfig(**bad)
+
+
+def test_a_later_world_replaces_a_mix_set_before_it(tmp_path: Path, monkeypatch):
+    """--world over a config file's sim.worlds, and a curriculum stage's sim.world over the
+    run's mix: the one world wins (it was ignored: the mix trained on)."""
+    mixed = apply_overrides(SimConfig(), {"worlds": [["boxes", 1], ["maze", 2]]}, prefix="sim.")
+    assert apply_overrides(mixed, {"world": "empty"}, prefix="sim.").mix == (("empty", 1.0),)
+    monkeypatch.chdir(tmp_path)
+    db = str(tmp_path / "runs.db")
+    code, out = cli("create", "--config", "generalist.toml", "--world", "maze", "--store", db)
+    assert code == 0, out
+    with open_store(db) as store:
+        run = store.get_run(1)
+    assert run.world == "maze" and run.config["sim"]["worlds"] == []
+    staged = build_run_config(
+        overrides=["sim.worlds=[['boxes', 1], ['maze', 2]]"],
+        options={"train.curriculum": [{"settings": ["sim.world=empty"], "max_steps": 10}, {}]},
+    )
+    assert staged.stage_task(0).world_label == "empty" and staged.stage_task(1).world_label == "boxes,maze"
 
 
 def test_each_episode_draws_its_world_with_the_odds_and_lives_in_its_tile():

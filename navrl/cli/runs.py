@@ -116,6 +116,9 @@ def runs_show(run_ref: RunArg, store: StoreOpt = None, as_json: JsonOpt = False)
                         "timeout_rate": e.timeout_rate,
                         "mean_return": e.mean_return,
                         "world": e.world,
+                        "eval_seed": e.eval_seed,
+                        "deterministic": e.deterministic,
+                        "conditions": e.conditions,
                     }
                     for e in evaluations
                 ],

@@ -107,6 +107,13 @@ def _train_run(st, run, *, resume: bool, as_json: bool, steps: int | None = None
         if as_json:
             print_json({"id": run.id, "name": run.name, "status": result.status, "step": result.step})
         raise typer.Exit(INTERRUPTED_EXIT_CODE)
+    if trainer.stages and trainer.loop.stage < trainer.stages - 1:  # its own task never trained
+        err_console.print(
+            f"run {run.id} ended in stage {trainer.loop.stage + 1} of {trainer.stages} of its curriculum: "
+            f"its own task, the last stage, has not trained (no best checkpoint); train on with "
+            f"`navrl resume {run.id} --steps N`",
+            highlight=False,
+        )
     summary = None if result.evaluation is None else result.evaluation.to_dict()
     if as_json:
         print_json(

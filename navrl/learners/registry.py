@@ -82,6 +82,9 @@ class Algorithm:
     """Why its policy cannot be exported as a network (None: it can)."""
     context: Callable[[RunConfig], dict[str, Any]] = field(default=lambda cfg: {})
     """Further keyword arguments of its constructor, from the run config (a planner's plant)."""
+    check: Callable[[RunConfig, int], None] = field(default=lambda cfg, obs_size: None)
+    """Refuses (ConfigError) settings of its section that cannot fit the task's observation
+    size, when a run is created (before anything is stored)."""
 
     def settings(self, cfg: RunConfig) -> Any:
         """This algorithm's section of a run config."""
@@ -104,6 +107,14 @@ class Algorithm:
             seed=cfg.train.seed,
             mirror=mirror,
             **self.context(cfg),
+        )
+
+
+def _check_bins(cfg: RunConfig, obs_size: int) -> None:
+    bins = cfg.qlearning.bins
+    if len(bins) != obs_size:
+        raise ConfigError(
+            f"qlearning.bins: needs one entry per observation entry ({obs_size}), got {len(bins)}"
         )
 
 
@@ -155,6 +166,7 @@ ALGORITHMS: dict[str, Algorithm] = {
             explain={"q_values": "Q(cell of s, a) of every discrete action (index = action)"},
             export="a tabular Q-function is a lookup table, not a network: its `navrl eval` and "
             "`navrl runs` figures are what it offers; export a dqn or td3 run",
+            check=_check_bins,
         ),
         Algorithm(
             name="ilqr",
