@@ -1437,6 +1437,16 @@ class InitConfig:
             "exploration",
             f"must be 'restart', 'continue' or an ε / σ >= 0, got {self.exploration!r}",
         )
+        if self.run is None:  # set, they would be stored and never used
+            for key, what in (("exploration", "how a fine-tuned run explores"), ("checkpoint", "its source")):
+                require(
+                    getattr(self, key) == _INIT_DEFAULTS[key],
+                    key,
+                    f"says {what}, so it needs init.run (--init-from RUN)",
+                )
+
+
+_INIT_DEFAULTS = {"exploration": "continue", "checkpoint": "last"}
 
 
 ALGORITHM_ACTIONS = {

@@ -462,13 +462,17 @@ def load_checkpoint_policy(
     exploration the run had at that step."""
     from navrl.checkpoints import load_policy, policy_checkpoint, run_config
     from navrl.config import apply_overrides
+    from navrl.learners.registry import algorithm
 
     run, checkpoint = policy_checkpoint(store, run_ref, which)
+    if stochastic and algorithm(run.algo).plans:  # it would be stored as a stochastic evaluation
+        raise NavrlError(
+            f"--stochastic: run {run.id} ({run.name}) is {run.algo}, which has no exploration to keep; "
+            "leave out --stochastic"
+        )
     cfg = run_config(run).final()  # a curriculum's last stage
     if world is not None:
         if cfg.env != "nav":
-            from navrl.errors import NavrlError
-
             raise NavrlError(
                 f"--world: run {run.id} ({run.name}) is a {cfg.env} run; worlds are navigation's"
             )

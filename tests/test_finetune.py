@@ -262,6 +262,8 @@ def test_run_names_may_hold_colons():
             "has no replay buffer",
         ),
         (["--init-replay"], "needs init.run"),
+        (["--set", "init.exploration=0.5"], "init.exploration: says how a fine-tuned run explores"),
+        (["--set", "init.checkpoint=best"], "init.checkpoint: says its source, so it needs init.run"),
         (["--set", "init.checkpoint=newest"], "init.checkpoint: must be best, last or a step number"),
         (
             ["--init-from", "src", "--set", "dqn.epsilon.end=0.05", "--set", "init.exploration=0.01"],

@@ -172,6 +172,8 @@ def test_a_controller_run_is_a_run_like_any_other(tmp_path: Path, algo: str) -> 
     assert code == 0, out
     code, out = cli("runs", "show", "dwa1", "--store", db)
     assert code == 0 and algo in out
+    code, out = cli("eval", "dwa1", "--stochastic", "--episodes", "2", "--store", db)
+    assert code == 1 and "has no exploration to keep" in out and len(out.strip().splitlines()) == 1, out
     code, out = cli("export", "checkpoint", "dwa1", "-o", str(tmp_path / "d.onnx"), "--store", db)
     assert code == 1 and "fixed controller" in out and len(out.strip().splitlines()) == 1
     assert not (tmp_path / "d.onnx").exists()
