@@ -1460,6 +1460,10 @@ ALGORITHM_ACTIONS = {
 """The algorithms (each a config section of its name) and the actions each needs; the learners
 behind them are declared in :mod:`navrl.learners.registry` (a test keeps the two in step)."""
 
+PLANNING_ALGORITHMS = frozenset({"ilqr", "dwa", "gap"})
+"""The algorithms that plan on a model or react to the scan instead of learning from
+transitions (the registry's ``plans``; a test keeps the two in step): known without torch."""
+
 ENV_ALGORITHMS = {"nav": ("dqn", "td3", "dwa", "gap"), "swingup": ("dqn", "td3", "ilqr", "qlearning")}
 """The tasks (``env``) and the algorithms that run on each."""
 

@@ -277,14 +277,13 @@ def start_training(store: Store, run: Run, *, resume: bool, steps: int | None = 
     the checkpoint cannot be loaded the claim is given back and nothing else was changed —
     the plan, the metrics and the checkpoints stay as they were.
     """
-    from navrl.learners.registry import ALGORITHMS
+    from navrl.config import PLANNING_ALGORITHMS
 
     planned = run.steps_planned if steps is None else steps
     owned = owned_elsewhere(run, "resume" if resume else "train")
     if owned is not None:  # checked again, atomically, when the run is claimed below
         raise RunOwnedError(owned)
-    known = ALGORITHMS.get(run.algo)  # an unknown one fails on its stored config below
-    plans = known is not None and known.plans
+    plans = run.algo in PLANNING_ALGORITHMS
     if plans and (steps is not None or run.status == "finished"):
         done = "has finished" if run.status == "finished" else f"is {run.status}"
         again = f"`navrl resume {run.id}` plans it again" if run.status != "finished" else "it is done"

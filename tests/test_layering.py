@@ -92,6 +92,9 @@ def test_the_registry_declares_every_algorithm_the_config_knows() -> None:
     from navrl.learners.registry import ALGORITHMS
 
     assert {name: a.action for name, a in ALGORITHMS.items()} == ALGORITHM_ACTIONS
+    from navrl.config import PLANNING_ALGORITHMS
+
+    assert {name for name, a in ALGORITHMS.items() if a.plans} == PLANNING_ALGORITHMS
 
 
 def test_only_the_registry_branches_on_the_algorithm() -> None:
