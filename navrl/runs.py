@@ -188,18 +188,17 @@ def _checked_nav(cfg):
 
     from navrl.checkpoints import check_memory
     from navrl.config import apply_overrides
+    from navrl.learners.registry import algorithm
     from navrl.sim.robot import ObsLayout, mirror_symmetry
 
-    if cfg.train.curriculum:
-        from navrl.learners.registry import algorithm
-
-        if algorithm(cfg.algo).plans:
-            raise NavrlError(
-                f"train.curriculum: {cfg.algo} does not learn from episodes; a curriculum is for a learner "
-                "(dqn, td3)"
-            )
+    if cfg.train.curriculum and algorithm(cfg.algo).plans:
+        raise NavrlError(
+            f"train.curriculum: {cfg.algo} does not learn from episodes; a curriculum is for a learner "
+            "(dqn, td3)"
+        )
     cfg = apply_overrides(cfg, _checked_sim(cfg.sim, cfg.train.mirror)) if not cfg.train.curriculum else cfg
     check_memory(cfg, ObsLayout.of(cfg.sim).size)
+    algorithm(cfg.algo).check(cfg, ObsLayout.of(cfg.sim).size)
     stages = []
     for k, stage in enumerate(cfg.train.curriculum):
         where = f"train.curriculum[{k}]"
