@@ -476,7 +476,7 @@ def load_checkpoint_policy(
             raise NavrlError(
                 f"--world: run {run.id} ({run.name}) is a {cfg.env} run; worlds are navigation's"
             )
-        cfg = apply_overrides(cfg, {"sim.world": world, "sim.worlds": [], "sim.world_files": []})
+        cfg = apply_overrides(cfg, {"sim.world": world, "sim.world_files": []})  # the world replaces a mix
     probe = make_sim(cfg.task, 1)
     try:
         learner = load_policy(store, checkpoint, cfg, probe.observation_space, action_space(probe))

@@ -162,7 +162,7 @@ def _check_replay(source: RunConfig, cfg: RunConfig, label: str, part: str, step
         raise NavrlError(f"--init-replay: this run has no replay buffer ({cfg.algo}.replay.enabled=false)")
     keys = [f"{cfg.algo}.{key}" for key in _REPLAY_KEYS] + list(_REWARD_KEYS[cfg.env])
     # The source's newest transitions are its last stage's; this run learns from them first.
-    first = replace(cfg, sim=cfg.stage_task(0)) if cfg.env == "nav" else cfg
+    first = replace(cfg, sim=cfg.stage_task(0))  # (the run's own sim without a curriculum)
     theirs, ours = flatten(to_dict(source.final())), flatten(to_dict(first))
     differ = sorted(k for k in ours if k.startswith(tuple(keys)) and theirs.get(k) != ours[k])
     if differ:

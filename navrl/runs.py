@@ -197,8 +197,9 @@ def _checked_nav(cfg):
             "(dqn, td3)"
         )
     cfg = apply_overrides(cfg, _checked_sim(cfg.sim, cfg.train.mirror)) if not cfg.train.curriculum else cfg
-    check_memory(cfg, ObsLayout.of(cfg.sim).size)
-    algorithm(cfg.algo).check(cfg, ObsLayout.of(cfg.sim).size)
+    obs_size = ObsLayout.of(cfg.sim).size
+    check_memory(cfg, obs_size)
+    algorithm(cfg.algo).check(cfg, obs_size)
     stages = []
     for k, stage in enumerate(cfg.train.curriculum):
         where = f"train.curriculum[{k}]"
@@ -208,7 +209,7 @@ def _checked_nav(cfg):
         except NavrlError as exc:
             raise NavrlError(f"{where}: {exc}") from None
         if (
-            ObsLayout.of(sim).size != ObsLayout.of(cfg.sim).size
+            ObsLayout.of(sim).size != obs_size
             or sim.action != cfg.sim.action
             or (sim.action == "discrete" and len(sim.discrete_actions) != len(cfg.sim.discrete_actions))
         ):

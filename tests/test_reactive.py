@@ -23,7 +23,7 @@ from navrl.learners.reactive import DWAPlanner, GapPlanner
 from navrl.sim.env import NavSim
 from navrl.store import Store
 from tests.helpers import cli
-from tests.test_train_cli import metric_stream
+from tests.test_train_cli import _wait_for, metric_stream
 
 SIM = SimConfig()
 SENSING = Sensing.of(SIM)
@@ -213,11 +213,8 @@ def test_an_interrupted_controller_run_plans_again_from_scratch(tmp_path: Path) 
 
 
 def _running(db: str) -> bool:
-    try:
-        with Store.open(db) as st:
-            return st.get_run(1).status == "running"
-    except Exception:  # not made yet
-        return False
+    with Store.open(db) as st:
+        return st.get_run(1).status == "running"
 
 
 def test_ctrl_c_while_a_controller_validates_interrupts_it(tmp_path: Path) -> None:
@@ -228,10 +225,7 @@ def test_ctrl_c_while_a_controller_validates_interrupts_it(tmp_path: Path) -> No
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )  # fmt: skip
-    deadline = time.monotonic() + 60
-    while not _running(db):
-        assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
-        time.sleep(0.2)
+    _wait_for(lambda: _running(db), proc, timeout_s=60)  # (the store not made yet counts as not yet)
     time.sleep(1.0)  # into the validation episodes
     stopped_at = time.monotonic()
     proc.send_signal(signal.SIGINT)
