@@ -66,7 +66,12 @@ def _me() -> tuple[str, int]:
 
 
 def _is_me(row: Run | models.Run) -> bool:
-    return (row.host, row.pid) == _me()
+    return _held_by_me(row.host, row.pid)
+
+
+def _held_by_me(host: str | None, pid: int | None) -> bool:
+    """Whether a lease naming (host, pid) is this process's."""
+    return (host, pid) == _me()
 
 
 def _alive_ago(heartbeat_at: datetime | None, now: datetime) -> str:

@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 from navrl import __version__
 from navrl.store import models
 from navrl.store.errors import NotFoundError, StoreConflictError, StoreValueError
-from navrl.store.lease import LEASE_TIMEOUT_S, _alive_ago, _lease_alive, _me, _now
+from navrl.store.lease import LEASE_TIMEOUT_S, _alive_ago, _held_by_me, _lease_alive, _me, _now
 from navrl.store.records import Sweep, SweepTrial
 from navrl.store.runs import _run_dc, create_run
 from navrl.store.urls import display_url
@@ -184,7 +184,7 @@ def claim_driver(session: Session, name: str, *, url: str) -> None:
     renewed by :func:`renew_driver`, lapses as a run owner's does): then SweepDrivenError."""
     row = _sweep_row(session, name, url=url, lock=True)
     now, beat = _now(), row.driver_heartbeat_at
-    driven = row.driver_host is not None and (row.driver_host, row.driver_pid) != _me()
+    driven = row.driver_host is not None and not _held_by_me(row.driver_host, row.driver_pid)
     if driven and _lease_alive(row.driver_host, row.driver_pid, beat, now, LEASE_TIMEOUT_S):
         raise SweepDrivenError(
             f"sweep {name!r} is being run by process {row.driver_pid} on {row.driver_host}"
@@ -197,7 +197,7 @@ def claim_driver(session: Session, name: str, *, url: str) -> None:
 def renew_driver(session: Session, name: str, *, url: str) -> None:
     """The driver's heartbeat; SweepDrivenError when another process took the sweep over."""
     row = _sweep_row(session, name, url=url, lock=True)
-    if (row.driver_host, row.driver_pid) != _me():
+    if not _held_by_me(row.driver_host, row.driver_pid):
         raise SweepDrivenError(
             f"sweep {name!r} was taken over by process {row.driver_pid} on {row.driver_host} "
             "(this driver's lease had lapsed); this one stops"
@@ -208,5 +208,5 @@ def renew_driver(session: Session, name: str, *, url: str) -> None:
 def release_driver(session: Session, name: str, *, url: str) -> None:
     """This process no longer drives sweep ``name`` (a no-op where it did not)."""
     row = _sweep_row(session, name, url=url, lock=True)
-    if (row.driver_host, row.driver_pid) == _me():
+    if _held_by_me(row.driver_host, row.driver_pid):
         row.driver_host, row.driver_pid, row.driver_heartbeat_at = None, None, None
