@@ -296,12 +296,32 @@ def test_a_source_deleted_before_training_is_one_line_and_the_run_stays_created(
     db = str(tmp_path / "runs.db")
     stored_run(db, steps=1000, config=fast, name="src")
     created = _created(db, "--config", str(fast), "--name", "ft", "--init-from", "src")
-    assert cli("runs", "delete", "src", "--yes", "--store", db)[0] == 0
+    code, out = cli("runs", "delete", "src", "--yes", "--store", db)
+    assert code == 0 and f"note: run {created['id']} (ft) starts from it and has not trained yet" in out, out
     code, out = cli("train", str(created["id"]), "--store", db)
     assert code == 1 and "which is no longer in the store" in out, out
     assert len(out.strip().splitlines()) == 1, out
     with open_store(db) as store:
         assert store.get_run("ft").status == "created"
+
+
+def test_a_pinned_periodic_checkpoint_outlives_the_sources_pruning(tmp_path: Path, tiny: Path):
+    db = str(tmp_path / "runs.db")
+    assert cli("train", "--config", str(tiny), "--steps", "800", "--name", "src", "--store", db)[0] == 0
+    _created(db, "--config", str(tiny), "--steps", "400", "--name", "ft", "--init-from", "src:400")
+    # The source trains on: its default keep_checkpoints (2) prunes the states of 400 and 800,
+    # but step 400 is what the child, not yet trained, starts from.
+    code, out = cli("resume", "src", "--steps", "1600", "--store", db)
+    assert code == 0, out
+    with open_store(db) as store:
+        kept = [c.step for c in store.list_checkpoints("src") if c.resumable and c.kind == "periodic"]
+    assert kept == [400, 1200, 1600]
+    code, out = cli("train", "ft", "--store", db)  # it trains; with a checkpoint of its own,
+    assert code == 0, out  # the source may prune step 400 after all
+    assert cli("resume", "src", "--steps", "2000", "--store", db)[0] == 0
+    with open_store(db) as store:
+        kept = [c.step for c in store.list_checkpoints("src") if c.resumable and c.kind == "periodic"]
+    assert kept == [1600, 2000]
 
 
 def test_compare_groups_fine_tuned_runs_apart_from_fresh_ones(tmp_path: Path, fast: Path):

@@ -578,6 +578,25 @@ def test_pruning_keeps_the_newest_periodic_states_and_all_weights(store):
     assert store.latest_checkpoint(run).step == 6000
 
 
+def test_pruning_spares_a_state_another_run_starts_from_until_it_has_its_own(store):
+    source = new_run(store, name="source")
+    pinned = store.save_checkpoint(source, step=1000, state=blob("s1000", 256))
+    child = new_run(store, name="child", config={"algo": "dqn", "init": {"checkpoint_id": pinned.id}})
+    new_run(store, name="other", config={"algo": "dqn", "init": {"checkpoint_id": None}})
+    for step in (2000, 3000):
+        store.save_checkpoint(source, step=step, state=blob(f"s{step}", 256), keep_periodic=1)
+    kept = [c.step for c in store.list_checkpoints(source) if c.resumable]
+    assert kept == [1000, 3000]  # the child has not trained: it still needs step 1000's state
+    assert store.load_checkpoint(pinned) == blob("s1000", 256)
+    store.save_checkpoint(
+        child, step=500, state=None, weights=blob("w500", 64)
+    )  # weights alone do not resume
+    assert store.prune_checkpoints(source, keep=1) == 0
+    store.save_checkpoint(child, step=1000, state=blob("c1000", 256))
+    assert store.prune_checkpoints(source, keep=1) == 1  # now the child resumes from its own
+    assert [c.step for c in store.list_checkpoints(source) if c.resumable] == [3000]
+
+
 # ---------------------------------------------------------------------------------------
 # Evaluations
 # ---------------------------------------------------------------------------------------

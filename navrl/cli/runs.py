@@ -143,9 +143,20 @@ def runs_delete(
         owned = owned_elsewhere(run, "delete")
         if owned is not None:  # before asking; the delete checks again in its transaction
             raise RunOwnedError(owned)
+        waiting = st.runs_waiting_on(run.id)
+        named = ", ".join(f"{child.id} ({child.name})" for child in waiting)
+        stranded = (
+            f"run {named} starts from it and has not trained yet: it could no longer train"
+            if len(waiting) == 1
+            else f"runs {named} start from it and have not trained yet: they could no longer train"
+        )
         if not yes:
             typer.confirm(
-                f"Delete run {run.id} ({run.name}) with its checkpoints, metrics and evaluations?", abort=True
+                f"Delete run {run.id} ({run.name}) with its checkpoints, metrics and evaluations?"
+                + (f" ({stranded})" if waiting else ""),
+                abort=True,
             )
         st.delete_run(run.id)
     console.print(f"deleted run {run.id} ({escape(run.name)})", highlight=False)
+    if waiting:
+        console.print(f"note: {escape(stranded)}", highlight=False)

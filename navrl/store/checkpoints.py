@@ -146,9 +146,15 @@ def save_checkpoint(
     return _checkpoints(session, [row])[0]
 
 
+PINNED_BY = ("init", "checkpoint_id")
+"""Where a run's config names the checkpoint it starts from (fine-tuning pins one)."""
+
+
 def prune(session: Session, run_id: int, keep: int) -> int:
     """Drop the state of all but the ``keep`` newest periodic checkpoints of a run (a checkpoint
-    left with no weights goes entirely); returns how many states were dropped."""
+    left with no weights goes entirely); returns how many states were dropped. A checkpoint
+    that another run starts from keeps its state until that run has a resumable checkpoint
+    of its own: until then it is what that run trains from."""
     blob, checkpoint = models.CheckpointBlob, models.Checkpoint
     old = session.scalars(
         select(checkpoint.id)
@@ -157,6 +163,7 @@ def prune(session: Session, run_id: int, keep: int) -> int:
         .order_by(checkpoint.step.desc(), checkpoint.id.desc())
         .offset(keep)
     ).all()
+    old = sorted(set(old) - {pinned for _, pinned in waiting_on(session, old)})
     if not old:
         return 0
     session.execute(delete(blob).where(blob.checkpoint_id.in_(old), blob.part == "state"))
@@ -165,6 +172,29 @@ def prune(session: Session, run_id: int, keep: int) -> int:
         delete(checkpoint).where(checkpoint.id.in_(old), ~exists().where(blob.checkpoint_id == checkpoint.id))
     )
     return len(old)
+
+
+def waiting_on(session: Session, checkpoint_ids: Sequence[int]) -> list[tuple[int, int]]:
+    """(run id, checkpoint id) of each run that starts from one of ``checkpoint_ids`` and still
+    needs it: one with no resumable checkpoint of its own (it has not trained, or was
+    stopped before its first)."""
+    if not checkpoint_ids:
+        return []
+    run, checkpoint, blob = models.Run, models.Checkpoint, models.CheckpointBlob
+    pinned = run.config[PINNED_BY].as_integer()
+    own_state = (
+        exists()
+        .where(checkpoint.run_id == run.id)
+        .where(exists().where(blob.checkpoint_id == checkpoint.id, blob.part == "state"))
+    )
+    query = select(run.id, pinned).where(pinned.in_(checkpoint_ids), ~own_state).order_by(run.id)
+    return [(run_id, checkpoint_id) for run_id, checkpoint_id in session.execute(query)]
+
+
+def runs_waiting_on(session: Session, run_id: int) -> list[int]:
+    """The ids of the runs :func:`waiting_on` a checkpoint of run ``run_id``."""
+    ids = session.scalars(select(models.Checkpoint.id).where(models.Checkpoint.run_id == run_id)).all()
+    return sorted({child for child, _ in waiting_on(session, ids)})
 
 
 def list_checkpoints(session: Session, run_id: int) -> list[Checkpoint]:

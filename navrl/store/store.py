@@ -277,6 +277,20 @@ class Store:
         """Delete a run with its checkpoints, metrics and evaluations; returns what it was."""
         return self._write(lambda s: runs.delete_run(s, ref, url=self.url))
 
+    def runs_waiting_on(self, ref: RunRef) -> list[Run]:
+        """The runs that start from a checkpoint of run ``ref`` (fine-tuning) and have not yet
+        a resumable checkpoint of their own: they cannot train once it is deleted. Pruning
+        spares the states they start from."""
+
+        def query(session: Session) -> list[Run]:
+            run_id = self._run_id_in(session, ref)
+            return [
+                runs.get_run(session, child, url=self.url)
+                for child in checkpoints.runs_waiting_on(session, run_id)
+            ]
+
+        return self._read(query)
+
     def rewind(self, ref: RunRef, step: int, *, trainer_seeds_from: int | None = None) -> Run:
         """Forget everything a run's training recorded after ``step`` and set its steps done to
         ``step`` (-1: all of it, 0 steps done; a planner plans again from scratch); with
