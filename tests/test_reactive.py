@@ -160,6 +160,8 @@ def test_a_controller_run_is_a_run_like_any_other(tmp_path: Path, algo: str) -> 
         "train", "--algo", algo, "--name", "dwa1", "--set", "train.eval_episodes=4", "--store", db
     )
     assert code == 0, out
+    lines = out.splitlines()  # it takes no steps: it plans
+    assert lines[0] == f"run 1 (dwa1): {algo} in boxes, plans once, seed 0" and "planned in " in out, out
     code, out = cli("eval", "dwa1", "--episodes", "6", "--store", db, "--json")
     assert code == 0, out
     result = json.loads(out)

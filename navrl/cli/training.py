@@ -35,10 +35,13 @@ from navrl.errors import NavrlError
 
 
 def _announce(run, as_json: bool) -> None:
+    from navrl.config import PLANNING_ALGORITHMS
+
     if not as_json:
+        steps = "plans once" if run.algo in PLANNING_ALGORITHMS else f"{run.steps_planned:,} steps"
         console.print(
             f"run [bold]{run.id}[/] ([bold]{escape(run.name)}[/]): {run.algo} in {escape(run.world)}, "
-            f"{run.steps_planned:,} steps, seed {run.seed}",
+            f"{steps}, seed {run.seed}",
             highlight=False,
         )
 
@@ -93,7 +96,9 @@ def _train_run(st, run, *, resume: bool, as_json: bool, steps: int | None = None
         trainer = start_training(st, run, resume=resume, steps=steps)  # refusals come before torch loads
         run = trainer.run
         _announce(run, as_json)
-        bar, trainer.on_progress = training_progress(run, trainer.loop.step, quiet=as_json)
+        bar, trainer.on_progress = training_progress(
+            run, trainer.loop.step, quiet=as_json, plans=trainer.algorithm.plans
+        )
         with bar:
             result = train(trainer, stop)
     if result.status == "interrupted":

@@ -475,21 +475,30 @@ def print_picture_summary(summary: dict) -> None:
     )
 
 
-def training_progress(run, completed: int, *, quiet: bool):
+def training_progress(run, completed: int, *, quiet: bool, plans: bool = False):
     """The progress bar of `navrl train` / `resume` (on stderr; off with --json) and the
-    callback that moves it."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
-    bar = Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(bar_width=24),
-        TextColumn("{task.completed:,}/{task.total:,}"),
-        TextColumn("{task.fields[sps]:,.0f} sps"),
-        TextColumn("eval {task.fields[success]}"),
-        TimeRemainingColumn(),
-        console=err_console,
-        disable=quiet,
+    callback that moves it; a planner (``plans``), which takes no steps, gets a clock."""
+    from rich.progress import (
+        BarColumn,
+        Progress,
+        SpinnerColumn,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
     )
+
+    columns = (
+        (SpinnerColumn(), TextColumn("planning, then validating"), TimeElapsedColumn())
+        if plans
+        else (
+            BarColumn(bar_width=24),
+            TextColumn("{task.completed:,}/{task.total:,}"),
+            TextColumn("{task.fields[sps]:,.0f} sps"),
+            TextColumn("eval {task.fields[success]}"),
+            TimeRemainingColumn(),
+        )
+    )
+    bar = Progress(TextColumn("[bold]{task.description}"), *columns, console=err_console, disable=quiet)
     task = bar.add_task(run.name, total=run.steps_planned, completed=completed, sps=0.0, success="-")
 
     def show(p) -> None:
@@ -503,7 +512,10 @@ def training_progress(run, completed: int, *, quiet: bool):
 def print_training_result(run, result, train_cfg, recent_success: list[float]) -> None:
     """What `navrl train` prints when the run is done: steps and time, the stopping rule if it
     ended the run, the last validation."""
-    console.print(f"finished {result.step:,} steps in {result.wall_s:.0f} s")
+    from navrl.config import PLANNING_ALGORITHMS
+
+    done = "planned" if run.algo in PLANNING_ALGORITHMS else f"finished {result.step:,} steps"
+    console.print(f"{done} in {result.wall_s:.0f} s")
     if result.stopped_early:
         tc = train_cfg
         console.print(
