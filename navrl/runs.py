@@ -106,7 +106,14 @@ def new_run_config(
         )
         if value is not None
     }
-    return checked_config(None, options=options, config_file=config_file, overrides=overrides or [])
+    cfg = checked_config(None, options=options, config_file=config_file, overrides=overrides or [])
+    from navrl.config import PLANNING_ALGORITHMS
+
+    if cfg.algo in PLANNING_ALGORITHMS:  # options it would silently ignore
+        for option, value, what in (("--steps", steps, "steps"), ("--envs", envs, "training robots")):
+            if value is not None:
+                raise NavrlError(f"{option}: {cfg.algo} plans rather than trains, so it has no {what} to set")
+    return cfg
 
 
 def store_new_run(store: Store, cfg, *, name: str | None = None) -> Run:

@@ -249,6 +249,9 @@ def test_ctrl_c_while_a_controller_validates_interrupts_it(tmp_path: Path) -> No
         (["--algo", "dwa", "--set", "dwa.min_free_s=9"], "dwa.min_free_s: must be in [0, horizon_s]"),
         (["--algo", "gap", "--set", "gap.turn_gain=0"], "gap.turn_gain: must be > 0"),
         (["--env", "swingup", "--algo", "gap"], "'gap' does not run on env 'swingup'"),
+        (["--algo", "dwa", "--envs", "8"], "--envs: dwa plans rather than trains"),
+        (["--algo", "gap", "--steps", "5000"], "--steps: gap plans rather than trains, so it has no steps"),
+        (["--env", "swingup", "--algo", "ilqr", "--envs", "2"], "--envs: ilqr plans rather than trains"),
     ],
 )
 def test_bad_settings_are_one_line_errors(tmp_path: Path, args, message) -> None:
