@@ -493,9 +493,9 @@ class Trainer:
         return TrainResult(self.run.id, "finished", loop.step, result, wall_s, stopped_early=stopped_early)
 
     def _plan(self, started: float, stop: StopFlag | None) -> TrainResult:
-        """A planner's training: optimise, log the cost of every iteration (as step = iteration),
-        store the plan as the final checkpoint, evaluate it on the validation episodes. A
-        planner's run counts iterations as its steps. ``stop`` set before the plan is stored
+        """A planner's training: optimise, log the cost after every accepted iteration (as step =
+        that iteration), store the plan as the final checkpoint, evaluate it on the validation
+        episodes. A planner's run counts iterations as its steps. ``stop`` set before the plan is stored
         interrupts the run with nothing kept (`navrl resume` plans again)."""
         loop = self.loop
         try:
@@ -503,7 +503,7 @@ class Trainer:
             if stop:
                 raise EvaluationStopped
             planning_s = time.perf_counter() - started
-            for iteration, cost in enumerate(result.costs):
+            for iteration, cost in zip(result.cost_iterations, result.costs, strict=True):
                 self._logger.log(iteration, {"plan/cost": cost})
             loop.step = result.iterations
             self._logger.log(

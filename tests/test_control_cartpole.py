@@ -63,6 +63,23 @@ def test_ilqr_lowers_the_cost_at_every_accepted_iteration_and_swings_the_pole_up
     )
     costs = result.costs
     assert len(costs) > 10 and all(a > b for a, b in itertools.pairwise(costs)), costs
+    # Each cost is the plan's after the iteration it is filed under: stopping the same
+    # optimisation there ends on that cost (checked where rejected iterations left a gap).
+    at = result.cost_iterations
+    assert at[0] == 0 and all(a < b for a, b in itertools.pairwise(at)) and at[-1] <= result.iterations
+    after_gaps = [j for j in range(1, len(at)) if at[j] > at[j - 1] + 1][:3]
+    assert after_gaps, at  # the default swing-up rejects some iterations
+    for j in after_gaps:
+        again = optimize(
+            CartPoleModel(cart),
+            HANGING,
+            np.zeros(config.horizon),
+            QuadraticCost.from_config(config, UPRIGHT),
+            config,
+            u_max=cart.force_max_n,
+            iterations=at[j],
+        )
+        assert again.costs[-1] == costs[j] and again.cost_iterations[-1] == at[j]
     plan = result.plan
     assert np.abs(plan.u_T).max() <= cart.force_max_n
     end = plan.s_TS[-1]

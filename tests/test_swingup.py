@@ -173,8 +173,9 @@ def test_ilqr_run_plans_stores_its_cost_and_swings_up(tmp_path: Path) -> None:
     with Store.open(db) as st:
         run = st.get_run("il")
         assert run.status == "finished" and run.world == "swingup"
-        costs = [value for _, value in sorted(metric_stream(st, run.id)["plan/cost"])]
+        steps, costs = zip(*sorted(metric_stream(st, run.id)["plan/cost"]), strict=True)
         assert len(costs) > 10 and all(b < a for a, b in itertools.pairwise(costs))
+        assert steps[0] == 0 and steps[-1] <= run.steps_done  # each at its iteration
     code, out = cli("export", "checkpoint", "il", "-o", str(tmp_path / "il.onnx"), "--store", db)
     assert code == 1 and "no network to export" in out and len(out.strip().splitlines()) == 1
 

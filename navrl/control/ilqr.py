@@ -119,6 +119,8 @@ class Result:
     plan: Plan
     costs: list[float] = field(default_factory=list)
     """The cost of the initial plan, then after each accepted iteration (strictly falling)."""
+    cost_iterations: list[int] = field(default_factory=list)
+    """The iteration after which each of ``costs`` was reached (0: the initial plan)."""
     iterations: int = 0
     """Iterations run (accepted or not)."""
     converged: bool = False
@@ -140,7 +142,7 @@ def optimize(
     u_T = np.clip(np.asarray(u_init_T, np.float64), -u_max, u_max)
     s_TS = model.rollout(s0_S, u_T)
     current = cost.total(s_TS, u_T)
-    result = Result(Plan(s_TS, u_T, np.zeros((len(u_T), s_TS.shape[1])), current), [current])
+    result = Result(Plan(s_TS, u_T, np.zeros((len(u_T), s_TS.shape[1])), current), [current], [0])
     for _ in range(iterations):
         result.iterations += 1
         A_TSS, B_TS = model.jacobians(s_TS[:-1], u_T)
@@ -166,6 +168,7 @@ def optimize(
         current = new
         result.plan = Plan(s_TS, u_T, gains_TS, current)
         result.costs.append(current)
+        result.cost_iterations.append(result.iterations)
         if drop < config.tolerance:
             result.converged = True
             break
