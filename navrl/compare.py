@@ -359,10 +359,14 @@ def _wall_s(series: MetricSeries) -> float | None:
     return float(sum(series.values)) if series.values else None
 
 
-def _working_s(wall: MetricSeries, success: MetricSeries) -> float | None:
-    """The training wall time (the ``time/wall_s`` windows) up to the first periodic
-    evaluation whose success rate is at least :data:`WORKING_SUCCESS`."""
-    step = next((s for s, v in zip(success.steps, success.values, strict=True) if v >= WORKING_SUCCESS), None)
+def _working_s(wall: MetricSeries, success: MetricSeries, after: float = -1) -> float | None:
+    """The training wall time (the ``time/wall_s`` windows, from the start) up to the first
+    periodic evaluation after step ``after`` whose success rate is at least
+    :data:`WORKING_SUCCESS` (a curriculum run's earlier stages validate other tasks)."""
+    step = next(
+        (s for s, v in zip(success.steps, success.values, strict=True) if s > after and v >= WORKING_SUCCESS),
+        None,
+    )
     if step is None:
         return None
     return float(sum(v for s, v in zip(wall.steps, wall.values, strict=True) if s <= step))
@@ -394,7 +398,7 @@ def _score_run(store: Store, run: Run, metric: str) -> dict[str, Any]:
     tests = [e for e in evaluations if is_test(e) and e.world == own]
     wall = store.metric_history(run.id, "time/wall_s")
     return {
-        "working_s": _working_s(wall, store.metric_history(run.id, "eval/success_rate")),
+        "working_s": _working_s(wall, store.metric_history(run.id, "eval/success_rate"), after),
         "final": max(periodic, key=lambda e: (e.step, e.id), default=None),
         "best": max(periodic, key=lambda e: (e.success_rate, e.mean_return, -e.step), default=None),
         "test": max(tests, key=lambda e: e.id, default=None),

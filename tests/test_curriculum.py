@@ -109,7 +109,10 @@ def test_compare_scores_a_curriculum_run_on_its_last_stage_in_the_same_world(tmp
     assert steps[0][0] == 400 and steps[0][1] > max(rate for _, rate in steps[1:])  # the easy stage's
     code, out = cli("compare", "1", "--eval", "best", "--store", db, "--json")
     assert code == 0, out
-    assert json.loads(out)["runs"][0]["best"]["step"] > 400, out
+    scored = json.loads(out)["runs"][0]
+    assert scored["best"]["step"] > 400, out
+    # The easy stage worked (≥ 90%), the run's own task never did: no time to a working policy.
+    assert steps[0][1] >= 0.9 > max(rate for _, rate in steps[1:]) and scored["working_s"] is None, out
 
 
 def test_evaluation_of_a_curriculum_run_is_in_its_last_stage(tmp_path: Path):
