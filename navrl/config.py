@@ -1412,7 +1412,7 @@ class InitConfig:
     """How the fine-tuned run explores, by where it enters its own ε or noise schedule:
     'continue' (where the source's stood at the checkpoint's step), 'restart' (at its start,
     as a fresh run) or a number (where the schedule comes down to that ε or σ: ε 1 → 0.05 over
-    40k entered at 0.5 falls from 0.5 to 0.05 in the remaining 18,947 steps). Entered past
+    20k entered at 0.5 falls from 0.5 to 0.05 in the remaining 9,473 steps). Entered past
     its start, TD3 has no random warm-up: the trained policy acts from the first step."""
     checkpoint_id: int | None = None
     """Set by navrl when the run is created: the id of the checkpoint it starts from."""
@@ -1483,7 +1483,7 @@ def _nav_dqn() -> DQNConfig:
         target_update="soft",
         tau=0.005,
         policy_average_tau=0.001,
-        epsilon=ScheduleConfig(kind="linear", start=1.0, end=0.05, decay_steps=40_000),
+        epsilon=ScheduleConfig(kind="linear", start=1.0, end=0.05, decay_steps=20_000),
         replay=ReplayConfig(capacity=200_000, n_step=3),
     )
 
