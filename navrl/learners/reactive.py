@@ -42,6 +42,7 @@ class Planned:
     """What a planner's training reports: nothing was iterated."""
 
     costs: tuple[float, ...] = ()
+    cost_iterations: tuple[int, ...] = ()
     iterations: int = 0
     converged: bool = True
 
