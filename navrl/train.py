@@ -495,8 +495,8 @@ class Trainer:
     def _plan(self, started: float, stop: StopFlag | None) -> TrainResult:
         """A planner's training: optimise, log the cost after every accepted iteration (as step =
         that iteration), store the plan as the final checkpoint, evaluate it on the validation
-        episodes. A planner's run counts iterations as its steps. ``stop`` set before the plan is stored
-        interrupts the run with nothing kept (`navrl resume` plans again)."""
+        episodes. A planner's run counts iterations as its steps. ``stop`` set before the plan
+        is stored interrupts the run with nothing kept (`navrl resume` plans again)."""
         loop = self.loop
         try:
             result = self.learner.plan()

@@ -52,15 +52,20 @@ def test_the_model_matches_pybullet_over_a_second(substeps: int) -> None:
 
 def test_ilqr_lowers_the_cost_at_every_accepted_iteration_and_swings_the_pole_up() -> None:
     cart, config = CartPoleConfig(), ILQRConfig()
-    result = optimize(
-        CartPoleModel(cart),
-        HANGING,
-        np.zeros(config.horizon),
-        QuadraticCost.from_config(config, UPRIGHT),
-        config,
-        u_max=cart.force_max_n,
-        iterations=config.max_iterations,
-    )
+
+    def swing_up(iterations: int):
+        """The swing-up from hanging, optimised for up to ``iterations``."""
+        return optimize(
+            CartPoleModel(cart),
+            HANGING,
+            np.zeros(config.horizon),
+            QuadraticCost.from_config(config, UPRIGHT),
+            config,
+            u_max=cart.force_max_n,
+            iterations=iterations,
+        )
+
+    result = swing_up(config.max_iterations)
     costs = result.costs
     assert len(costs) > 10 and all(a > b for a, b in itertools.pairwise(costs)), costs
     # Each cost is the plan's after the iteration it is filed under: stopping the same
@@ -70,15 +75,7 @@ def test_ilqr_lowers_the_cost_at_every_accepted_iteration_and_swings_the_pole_up
     after_gaps = [j for j in range(1, len(at)) if at[j] > at[j - 1] + 1][:3]
     assert after_gaps, at  # the default swing-up rejects some iterations
     for j in after_gaps:
-        again = optimize(
-            CartPoleModel(cart),
-            HANGING,
-            np.zeros(config.horizon),
-            QuadraticCost.from_config(config, UPRIGHT),
-            config,
-            u_max=cart.force_max_n,
-            iterations=at[j],
-        )
+        again = swing_up(at[j])
         assert again.costs[-1] == costs[j] and again.cost_iterations[-1] == at[j]
     plan = result.plan
     assert np.abs(plan.u_T).max() <= cart.force_max_n

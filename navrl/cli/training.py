@@ -96,9 +96,7 @@ def _train_run(st, run, *, resume: bool, as_json: bool, steps: int | None = None
         trainer = start_training(st, run, resume=resume, steps=steps)  # refusals come before torch loads
         run = trainer.run
         _announce(run, as_json)
-        bar, trainer.on_progress = training_progress(
-            run, trainer.loop.step, quiet=as_json, plans=trainer.algorithm.plans
-        )
+        bar, trainer.on_progress = training_progress(run, trainer.loop.step, quiet=as_json)
         with bar:
             result = train(trainer, stop)
     if result.status == "interrupted":

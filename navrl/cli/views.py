@@ -475,9 +475,9 @@ def print_picture_summary(summary: dict) -> None:
     )
 
 
-def training_progress(run, completed: int, *, quiet: bool, plans: bool = False):
+def training_progress(run, completed: int, *, quiet: bool):
     """The progress bar of `navrl train` / `resume` (on stderr; off with --json) and the
-    callback that moves it; a planner (``plans``), which takes no steps, gets a clock."""
+    callback that moves it; a planner's run, which takes no steps, gets a clock."""
     from rich.progress import (
         BarColumn,
         Progress,
@@ -487,9 +487,11 @@ def training_progress(run, completed: int, *, quiet: bool, plans: bool = False):
         TimeRemainingColumn,
     )
 
+    from navrl.config import PLANNING_ALGORITHMS
+
     columns = (
         (SpinnerColumn(), TextColumn("planning, then validating"), TimeElapsedColumn())
-        if plans
+        if run.algo in PLANNING_ALGORITHMS
         else (
             BarColumn(bar_width=24),
             TextColumn("{task.completed:,}/{task.total:,}"),
