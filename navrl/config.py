@@ -1347,7 +1347,8 @@ class TrainConfig:
     task is symmetric: the mirrored robot, turning the other way, earns the same reward)."""
     stop_at_success: float | None = None
     """Stop early once the validation success rate, pooled over the last stop_window periodic
-    evaluations, reaches this (none: always train all steps)."""
+    evaluations, reaches this (none: always train all steps). Navigation's default, 1, ends a
+    run once 2 × 50 validation episodes in a row succeed."""
     stop_window: int = 2
     """Periodic evaluations pooled by stop_at_success."""
     curriculum: tuple[CurriculumStage, ...] = ()
@@ -1530,6 +1531,12 @@ def _swingup_td3() -> TD3Config:
     )
 
 
+def _nav_train() -> TrainConfig:
+    """The schedule of a navigation run: 150,000 steps, ended early once 2 evaluations in a row
+    (100 validation episodes) all succeed."""
+    return TrainConfig(stop_at_success=1.0, stop_window=2)
+
+
 def _swingup_train() -> TrainConfig:
     """The schedule of a swing-up run: episodes are 500 steps, so evaluations are few and short."""
     return TrainConfig(steps=150_000, envs=4, eval_every=10_000, eval_episodes=20, mirror=False)
@@ -1572,7 +1579,7 @@ class RunConfig:
     """Dynamic window approach settings (used when algo is 'dwa')."""
     gap: GapConfig = field(default_factory=GapConfig)
     """Follow-the-gap settings (used when algo is 'gap')."""
-    train: TrainConfig = field(default_factory=TrainConfig)
+    train: TrainConfig = field(default_factory=_nav_train)
     """Length, seeds and the cadence of evaluation, checkpoints and logs."""
     init: InitConfig = field(default_factory=InitConfig)
     """Where the networks start: fresh, or another run's weights (fine-tuning)."""

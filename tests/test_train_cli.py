@@ -16,6 +16,7 @@ import torch
 
 from navrl.checkpoints import decode
 from navrl.cli import app
+from navrl.config import task_defaults
 from navrl.store import Run, Store
 from tests.helpers import TINY, cli, fill, full_disk, ram_disk, resize, runner
 
@@ -172,6 +173,27 @@ def test_stop_at_success_ends_a_validated_run_and_resumes_exactly(tmp_path: Path
     assert code == 0
     code, out = cli("resume", "split", "--steps", "8000", "--store", db, "--json")
     assert code == 0 and json.loads(out)["step"] == 2000 and json.loads(out)["stopped_early"]
+
+
+def test_navigation_runs_stop_by_default_once_two_validations_all_succeed(tmp_path: Path, fast: Path) -> None:
+    db = store_at(tmp_path)
+    common = ["--world", "empty", "--seed", "2", "--config", str(fast), "--store", db]
+    common += ["--set", "sim.task.goal_radius_m=2.9", "--set", "train.eval_episodes=8"]
+    code, out = cli("train", "--steps", "8000", "--name", "default-rule", *common)
+    assert code == 0 and "stopped early: validation success 100% over the last 2 evaluations" in out
+    code, out = cli(
+        "train", "--steps", "4000", "--name", "no-rule", *common, "--set", "train.stop_at_success=none"
+    )
+    assert code == 0 and "stopped early" not in out
+    with Store.open(db) as st:
+        run = st.get_run("default-rule")
+        rates = [e.success_rate for e in st.list_evaluations(run.id)]
+        assert run.steps_done == run.steps_planned == 1000 * len(rates) < 8000
+        assert rates[-2:] == [1.0, 1.0] and [1.0, 1.0] not in [
+            rates[i : i + 2] for i in range(len(rates) - 2)
+        ]
+        assert st.get_run("no-rule").steps_done == 4000
+    assert task_defaults("swingup").train.stop_at_success is None  # its README results train all steps
 
 
 def test_eval_stores_an_evaluation_and_allows_transfer(finished_run: tuple[str, Run]) -> None:
