@@ -57,6 +57,12 @@ def curve(store_url: str, name: str, episodes: int) -> list[tuple[int, float]]:
         store.close()
 
 
+def last_at(points: list[tuple[int, float]], step: int) -> float:
+    """The success of the last point at or before ``step`` (the first point before it)."""
+    before = [success for s, success in points if s <= step]
+    return before[-1] if before else points[0][1]
+
+
 def plot(curves: dict[int, list[tuple[int, float]]], algo: str, episodes: int, path: str) -> None:
     import matplotlib
 
@@ -68,10 +74,12 @@ def plot(curves: dict[int, list[tuple[int, float]]], algo: str, episodes: int, p
     for seed, points in curves.items():
         steps, success = zip(*points, strict=True)
         ax.plot(np.array(steps) / 1000, np.array(success) * 100, lw=1, alpha=0.6, label=f"seed {seed}")
-    common = sorted(set.intersection(*(set(s for s, _ in p) for p in curves.values())))
-    if common:
-        mean = [np.mean([dict(p)[s] for p in curves.values()]) * 100 for s in common]
-        ax.plot(np.array(common) / 1000, mean, color="black", lw=2.2, label="mean")
+    # The mean at each step over every seed; a run the stopping rule ended counts with the policy
+    # it ended on (its last point), as a user of it would have that policy from then on.
+    steps = sorted({s for points in curves.values() for s, _ in points})
+    if steps:
+        mean = [np.mean([last_at(points, s) for points in curves.values()]) * 100 for s in steps]
+        ax.plot(np.array(steps) / 1000, mean, color="black", lw=2.2, label="mean (a stopped run: its last)")
     ax.set_xlabel("env steps (thousands)")
     ax.set_ylabel(f"test success (%), {episodes} episodes")
     ax.set_title(f"navrl train --algo {algo} (defaults): test success of each kept checkpoint")
