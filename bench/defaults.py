@@ -58,7 +58,7 @@ def curve(store_url: str, name: str, episodes: int) -> list[tuple[int, float]]:
 
 
 def last_at(points: list[tuple[int, float]], step: int) -> float:
-    """The success of the last point at or before ``step`` (the first point before it)."""
+    """The success of the last point at or before ``step`` (the first point if none is)."""
     before = [success for s, success in points if s <= step]
     return before[-1] if before else points[0][1]
 

@@ -182,7 +182,7 @@ def test_navigation_runs_stop_by_default_once_two_validations_all_succeed(tmp_pa
     code, out = cli("train", "--steps", "8000", "--name", "default-rule", *common)
     assert code == 0 and "stopped early: validation success 100% over the last 2 evaluations" in out
     code, out = cli(
-        "train", "--steps", "4000", "--name", "no-rule", *common, "--set", "train.stop_at_success=none"
+        "train", "--steps", "6000", "--name", "no-rule", *common, "--set", "train.stop_at_success=none"
     )
     assert code == 0 and "stopped early" not in out
     with Store.open(db) as st:
@@ -192,7 +192,7 @@ def test_navigation_runs_stop_by_default_once_two_validations_all_succeed(tmp_pa
         assert rates[-2:] == [1.0, 1.0] and [1.0, 1.0] not in [
             rates[i : i + 2] for i in range(len(rates) - 2)
         ]
-        assert st.get_run("no-rule").steps_done == 4000
+        assert st.get_run("no-rule").steps_done == 6000  # past where the rule stops the same run
     assert task_defaults("swingup").train.stop_at_success is None  # its README results train all steps
 
 
