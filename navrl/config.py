@@ -1348,7 +1348,8 @@ class TrainConfig:
     stop_at_success: float | None = None
     """Stop early once the validation success rate, pooled over the last stop_window periodic
     evaluations, reaches this (none: always train all steps). Navigation's default, 1, ends a
-    run once 2 × 50 validation episodes in a row succeed."""
+    run once two evaluations in a row succeed in every one of their episodes (the same fixed
+    validation episodes each time)."""
     stop_window: int = 2
     """Periodic evaluations pooled by stop_at_success."""
     curriculum: tuple[CurriculumStage, ...] = ()
