@@ -29,7 +29,7 @@ from typing import Any
 
 from navrl.config import ALGORITHM_ACTIONS, TASK_SECTIONS, flatten, parse_value
 from navrl.errors import NavrlError
-from navrl.evaluate import EVAL_SEED_OFFSET, VALIDATION_SEED_OFFSET, validation_seed
+from navrl.evaluate import EVAL_SEED_OFFSET, VALIDATION_SEED_OFFSET
 from navrl.stats import Improvement, bootstrap_ci, iqm, mean_se, probability_of_improvement
 from navrl.store import Evaluation, MetricSeries, Run, Store
 
@@ -407,15 +407,16 @@ def _score_run(store: Store, run: Run, metric: str) -> dict[str, Any]:
     }
 
 
-def _protocol(e: Evaluation, run: Run) -> tuple[Any, ...]:
-    # Validation seeds depend on the run seed by design; the offset within the range is the protocol.
-    seed = e.eval_seed - validation_seed(run.seed) if is_validation(e) else e.eval_seed
+def _protocol(e: Evaluation) -> tuple[Any, ...]:
+    # Validation episodes depend on the run's seed and on the evaluation's place in the run by
+    # design (each periodic evaluation drives the next block of them): any are the protocol.
+    seed = "validation" if is_validation(e) else e.eval_seed
     return (e.episodes, seed, e.world, e.deterministic)
 
 
 def _warnings(runs: list[RunScore], groups: list[Group], keys: Sequence[str]) -> list[str]:
     out = []
-    protocols = {_protocol(r.scored_by, r.run) for r in runs}
+    protocols = {_protocol(r.scored_by) for r in runs}
     if len(protocols) > 1:
         parts = []
         for i, name in enumerate(("episodes", "eval seed", "world", "deterministic")):

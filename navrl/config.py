@@ -1317,6 +1317,8 @@ class CurriculumStage:
 
 MAX_RUN_SEED = 99_999
 """Run seeds are 0..99,999: training env seeds (seed · 10,000 + robot) stay below every eval seed."""
+VALIDATION_SEEDS_PER_RUN = 1_000
+"""Validation episodes of one run: its periodic evaluations drive consecutive blocks of them."""
 
 
 @dataclass(frozen=True)
@@ -1332,8 +1334,8 @@ class TrainConfig:
     eval_every: int = 10_000
     """Env steps between evaluations."""
     eval_episodes: int = 50
-    """Episodes per periodic evaluation (fixed validation seeds, deterministic policy; at most 1,000;
-    in a mix of worlds, in each world)."""
+    """Episodes per periodic evaluation (deterministic policy; in a mix of worlds, in each world),
+    each evaluation the next block of the run's 1,000 validation episodes (they cycle once used up)."""
     checkpoint_every: int = 10_000
     """Env steps between resumable checkpoints; a kill -9 loses at most this many."""
     keep_checkpoints: int = 2
@@ -1347,11 +1349,12 @@ class TrainConfig:
     task is symmetric: the mirrored robot, turning the other way, earns the same reward)."""
     stop_at_success: float | None = None
     """Stop early once the validation success rate, pooled over the last stop_window periodic
-    evaluations, reaches this (none: always train all steps). Navigation's default, 1, ends a
-    run once two evaluations in a row succeed in every one of their episodes (the same fixed
-    validation episodes each time)."""
+    evaluations, reaches this (none: always train all steps). Navigation's default, 0.99, ends
+    a run once two evaluations in a row fail at most one of their 100 distinct validation
+    episodes."""
     stop_window: int = 2
-    """Periodic evaluations pooled by stop_at_success."""
+    """Periodic evaluations pooled by stop_at_success (their episodes are distinct: at most
+    1,000 pooled)."""
     curriculum: tuple[CurriculumStage, ...] = ()
     """Ordered stages of the task (TOML: [[train.curriculum]] tables), each with its settings
     and its promotion rule; the last stage is the run's task and lasts to the end. None: one
@@ -1370,7 +1373,9 @@ class TrainConfig:
             require(getattr(self, name) > 0, name, f"must be > 0, got {getattr(self, name)}")
         require(0 <= self.seed <= MAX_RUN_SEED, "seed", f"must be in 0..{MAX_RUN_SEED:,}, got {self.seed}")
         require(
-            self.eval_episodes <= 1000, "eval_episodes", f"must be at most 1,000, got {self.eval_episodes}"
+            self.eval_episodes <= VALIDATION_SEEDS_PER_RUN,
+            "eval_episodes",
+            f"must be at most {VALIDATION_SEEDS_PER_RUN:,}, got {self.eval_episodes:,}",
         )
         require(self.keep_checkpoints >= 1, "keep_checkpoints", f"must be >= 1, got {self.keep_checkpoints}")
         require(self.envs <= MAX_ENVS, "envs", f"must be at most {MAX_ENVS:,} robots, got {self.envs:,}")
@@ -1383,6 +1388,19 @@ class TrainConfig:
             f"must be in (0, 1] or none, got {self.stop_at_success}",
         )
         require(self.stop_window >= 1, "stop_window", f"must be >= 1, got {self.stop_window}")
+        pooled = [("stop_window", self.stop_window)] if self.stop_at_success is not None else []
+        pooled += [
+            (f"curriculum[{k}].window", stage.window)
+            for k, stage in enumerate(self.curriculum)
+            if stage.until_success is not None
+        ]
+        for name, window in pooled:  # the episodes a rule pools are distinct validation episodes
+            require(
+                window * self.eval_episodes <= VALIDATION_SEEDS_PER_RUN,
+                name,
+                f"pools {window} evaluations of {self.eval_episodes:,} episodes, more than the "
+                f"run's {VALIDATION_SEEDS_PER_RUN:,} validation episodes; pool fewer or shorter evaluations",
+            )
         require(
             len(self.curriculum) <= MAX_STAGES,
             "curriculum",
@@ -1534,8 +1552,8 @@ def _swingup_td3() -> TD3Config:
 
 def _nav_train() -> TrainConfig:
     """The schedule of a navigation run: 150,000 steps, ended early once 2 evaluations in a row
-    (100 validation episodes) all succeed."""
-    return TrainConfig(stop_at_success=1.0, stop_window=2)
+    (100 distinct validation episodes) fail at most one episode."""
+    return TrainConfig(stop_at_success=0.99, stop_window=2)
 
 
 def _swingup_train() -> TrainConfig:

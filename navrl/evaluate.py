@@ -5,7 +5,8 @@ seeded with ``s + k`` draws: its layout, start, goal and sensor noise. Three dis
 ranges keep the episodes apart: training robot ``i`` of a run with seed ``r`` is seeded
 ``r · TRAIN_SEEDS_PER_RUN + i`` (below 10⁹); `navrl eval --seed e` uses ``10⁹ + e + k``
 (the test episodes); the periodic evaluations during training, which pick the best
-checkpoint, use ``2·10⁹ + r · 1000 + k`` (validation episodes). Episodes run in parallel on
+checkpoint, use ``2·10⁹ + r · 1000 + k`` (validation episodes), each the next block of them
+(:func:`validation_block_seed`). Episodes run in parallel on
 a VecNavEnv-style NavSim; which tile runs which episode is fixed by the schedule, so an
 evaluation is reproducible bit for bit.
 """
@@ -22,7 +23,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 import numpy as np
 from gymnasium.utils import seeding
 
-from navrl.config import OUTCOMES, RandomizeConfig, SimConfig
+from navrl.config import OUTCOMES, VALIDATION_SEEDS_PER_RUN, RandomizeConfig, SimConfig
 from navrl.errors import NavrlError
 from navrl.sim.env import NavSim
 from navrl.sim.tasks import TaskConfig, action_space, make_sim
@@ -39,7 +40,6 @@ EVAL_SEED_OFFSET = 1_000_000_000
 VALIDATION_SEED_OFFSET = 2_000_000_000
 """Periodic evaluations during training use seeds from here (validation episodes), so the
 checkpoint chosen as best was never picked on the episodes `navrl eval` reports."""
-VALIDATION_SEEDS_PER_RUN = 1_000
 TRAIN_SEEDS_PER_RUN = 10_000
 """Training robot i of a run seeded r uses env seed r * TRAIN_SEEDS_PER_RUN + i."""
 EVAL_PARALLEL_ROBOTS = 16
@@ -95,6 +95,15 @@ def eval_seed(seed: int) -> int:
 def validation_seed(seed: int) -> int:
     """The first env seed of the periodic evaluations of a run with ``seed``."""
     return VALIDATION_SEED_OFFSET + seed * VALIDATION_SEEDS_PER_RUN
+
+
+def validation_block_seed(seed: int, evaluation: int, episodes: int) -> int:
+    """The first env seed of periodic evaluation number ``evaluation`` (0, 1, ...) of ``episodes``
+    episodes in a run with ``seed``: each evaluation drives the next block of the run's validation
+    episodes, so evaluations in a row never share an episode (the blocks cycle once the run's
+    VALIDATION_SEEDS_PER_RUN are used up)."""
+    blocks = VALIDATION_SEEDS_PER_RUN // episodes
+    return validation_seed(seed) + (evaluation % blocks) * episodes
 
 
 def train_seed(seed: int) -> int:

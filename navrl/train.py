@@ -31,7 +31,7 @@ from navrl.checkpoints import (
 )
 from navrl.config import MAX_ENVS
 from navrl.errors import NavrlError
-from navrl.evaluate import EvalResult, EvaluationStopped, Evaluator, train_seed, validation_seed
+from navrl.evaluate import EvalResult, EvaluationStopped, Evaluator, train_seed, validation_block_seed
 from navrl.finetune import start_from_source
 from navrl.learners.mirror import Mirror
 from navrl.learners.registry import algorithm
@@ -135,6 +135,8 @@ class LoopState:
     last_success: float | None = None
     recent_success: list[float] = field(default_factory=list)
     """Validation success rates of the last stop_window periodic evaluations, oldest first."""
+    evaluations: int = 0
+    """Periodic evaluations run so far: the next one drives validation block number this."""
     window: Window = field(default_factory=Window)
     episode_return_N: np.ndarray = field(default_factory=lambda: np.zeros(0))
     episode_length_N: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
@@ -158,6 +160,7 @@ class LoopState:
             "last_eval_step": self.last_eval_step,
             "last_success": self.last_success,
             "recent_success": list(self.recent_success),
+            "evaluations": self.evaluations,
             "window": self.window.state(),
             "episode_return_N": self.episode_return_N.copy(),
             "episode_length_N": self.episode_length_N.copy(),
@@ -180,6 +183,7 @@ class LoopState:
             last_eval_step=int(s["last_eval_step"]),
             last_success=s["last_success"],
             recent_success=[float(v) for v in s.get("recent_success", [])],
+            evaluations=int(s.get("evaluations", 0)),
             window=Window(
                 episodes=int(w["episodes"]),
                 returns=float(w["returns"]),
@@ -386,10 +390,11 @@ class Trainer:
         result = self.evaluator.run(
             greedy_policy(self.learner),
             episodes=cfg.eval_episodes,
-            seed=validation_seed(cfg.seed),
+            seed=validation_block_seed(cfg.seed, self.loop.evaluations, cfg.eval_episodes),
             stop=None if stop is None else stop.__bool__,
         )
         loop = self.loop
+        loop.evaluations += 1
         loop.last_eval_step = loop.step
         loop.last_success = result.rates["success"]
         loop.recent_success = [*loop.recent_success, loop.last_success][-cfg.stop_window :]

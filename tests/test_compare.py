@@ -16,7 +16,7 @@ import pytest
 from navrl.compare import compare
 from navrl.config import RunConfig, apply_overrides, to_dict
 from navrl.errors import NavrlError
-from navrl.evaluate import EvalResult, eval_seed, validation_seed
+from navrl.evaluate import EvalResult, eval_seed, validation_block_seed, validation_seed
 from navrl.pictures import plot_comparison as plot
 from navrl.stats import iqm
 from navrl.store import EpisodeResult, Store
@@ -71,8 +71,8 @@ def add_run(
         name=name,
     )
     st.update_status(run.id, "running")
-    for step, success in zip(EVAL_STEPS, curve, strict=False):
-        evaluation(st, run, step, success, 10, validation_seed(seed))
+    for n, (step, success) in enumerate(zip(EVAL_STEPS, curve, strict=False)):
+        evaluation(st, run, step, success, 10, validation_block_seed(seed, n, 10))
         st.log_metrics(run.id, [("eval/success_rate", step, success / 10), ("time/wall_s", step, 30.0)])
     if test is not None:
         evaluation(st, run, EVAL_STEPS[-1], test, test_episodes, eval_seed(0))
@@ -182,6 +182,10 @@ def test_warns_about_protocols_versions_lengths_and_unfinished_runs(store: Store
     warnings = compare(store, ["1", "3"]).warnings
     assert any("different navrl versions" in w and "0.0.1" in w for w in warnings)
     assert "runs not finished: 3 (running)" in warnings
+    # validation episodes differ from run to run and from evaluation to evaluation by design
+    add_run(store, seed=4, curve=(5,), name="short")
+    add_run(store, seed=5, curve=(2, 5, 8), name="long")
+    assert compare(store, ["short", "long"], source="final").warnings == []
 
 
 def test_runs_of_a_group_with_the_same_seed_are_flagged(store: Store) -> None:

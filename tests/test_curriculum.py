@@ -192,6 +192,31 @@ def test_a_stage_that_cannot_be_trained_is_one_line_and_nothing_is_stored(tmp_pa
     assert not Path(db).exists()  # checked before any store is opened: none is made
 
 
+@pytest.mark.parametrize(
+    ("stages", "overrides", "needle"),
+    [
+        (  # 3 x 400 episodes: some twice, of the run's 1,000 validation episodes
+            "[[train.curriculum]]\nuntil_success = 0.9\nwindow = 3\n[[train.curriculum]]",
+            ["train.eval_episodes=400"],
+            "train.curriculum[0].window: pools 3 evaluations of 400 episodes, more than the run's 1,000",
+        ),
+        (
+            "",
+            ["train.eval_episodes=600", "train.stop_at_success=0.9"],
+            "train.stop_window: pools 2 evaluations",
+        ),
+    ],
+)
+def test_a_rule_cannot_pool_more_episodes_than_the_run_validates_on(
+    tmp_path: Path, stages, overrides, needle
+):
+    db = str(tmp_path / "runs.db")
+    sets = [arg for item in overrides for arg in ("--set", item)]
+    code, out = cli("create", "--config", _config(tmp_path, stages), *sets, "--store", db)
+    assert code == 1 and needle in out and len(out.strip().splitlines()) == 1, out
+    assert not Path(db).exists()
+
+
 def test_episodes_that_end_on_the_promotion_step_are_counted(tmp_path: Path, monkeypatch):
     # Seven-step episodes in an empty arena all time out together; the budget (80 steps: 20
     # of the 4 robots) is spent after step 20, so step 21 is the stage's last, and the last

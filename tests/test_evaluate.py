@@ -12,6 +12,7 @@ from navrl.evaluate import (
     eval_seed,
     evaluate_policy,
     train_seed,
+    validation_block_seed,
     validation_seed,
     wilson_interval,
 )
@@ -33,6 +34,16 @@ def test_eval_seeds_never_meet_training_seeds() -> None:
     # `navrl eval --seed` takes any seed below the validation range
     assert eval_seed(10**8) < validation_seed(0)
     assert validation_seed(MAX_RUN_SEED) + 1000 < 2**32
+
+
+def test_periodic_evaluations_drive_consecutive_blocks_of_the_runs_validation_episodes() -> None:
+    first = [validation_block_seed(7, n, 50) for n in range(20)]
+    assert first == [validation_seed(7) + 50 * n for n in range(20)]  # no episode driven twice
+    assert validation_block_seed(7, 20, 50) == validation_seed(7)  # then they cycle
+    assert first[-1] + 50 == validation_seed(8)  # inside the run's own range
+    assert [validation_block_seed(7, n, 300) for n in range(4)] == [
+        validation_seed(7) + k for k in (0, 300, 600, 0)
+    ]
 
 
 def _sim(world: str) -> SimConfig:

@@ -17,6 +17,7 @@ import torch
 from navrl.checkpoints import decode
 from navrl.cli import app
 from navrl.config import task_defaults
+from navrl.evaluate import validation_block_seed
 from navrl.store import Run, Store
 from tests.helpers import TINY, cli, fill, full_disk, ram_disk, resize, runner
 
@@ -162,7 +163,10 @@ def test_stop_at_success_ends_a_validated_run_and_resumes_exactly(tmp_path: Path
     with Store.open(db) as st:
         stopped = st.get_run("stops")
         assert stopped.status == "finished" and stopped.steps_done == stopped.steps_planned == 2000
-        assert [e.success_rate >= 0.5 for e in st.list_evaluations(stopped.id)] == [True, True]
+        evaluations = st.list_evaluations(stopped.id)
+        assert [e.success_rate >= 0.5 for e in evaluations] == [True, True]
+        # the rule pools distinct episodes: each evaluation drives the next block of them
+        assert [e.eval_seed for e in evaluations] == [validation_block_seed(2, n, 8) for n in (0, 1)]
         assert st.find_checkpoint(stopped.id, "last").kind == "final"
         assert st.get_run("never").steps_done == 3000
     code, out = cli("resume", "stops", "--store", db)
@@ -173,13 +177,18 @@ def test_stop_at_success_ends_a_validated_run_and_resumes_exactly(tmp_path: Path
     assert code == 0
     code, out = cli("resume", "split", "--steps", "8000", "--store", db, "--json")
     assert code == 0 and json.loads(out)["step"] == 2000 and json.loads(out)["stopped_early"]
+    with Store.open(db) as st:
+        resumed = st.list_evaluations(st.get_run("split").id)
+        assert [(e.eval_seed, e.success_rate) for e in resumed] == [
+            (e.eval_seed, e.success_rate) for e in evaluations
+        ]
 
 
-def test_navigation_runs_stop_by_default_once_two_validations_all_succeed(tmp_path: Path, fast: Path) -> None:
+def test_navigation_runs_stop_by_default_once_two_validations_pass(tmp_path: Path, fast: Path) -> None:
     db = store_at(tmp_path)
     common = ["--world", "empty", "--seed", "2", "--config", str(fast), "--store", db]
     common += ["--set", "sim.task.goal_radius_m=2.9", "--set", "train.eval_episodes=8"]
-    code, out = cli("train", "--steps", "8000", "--name", "default-rule", *common)
+    code, out = cli("train", "--steps", "8000", "--name", "default-rule", *common)  # 99% of 16: all
     assert code == 0 and "stopped early: validation success 100% over the last 2 evaluations" in out
     code, out = cli(
         "train", "--steps", "6000", "--name", "no-rule", *common, "--set", "train.stop_at_success=none"
