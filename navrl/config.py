@@ -1349,8 +1349,8 @@ class TrainConfig:
     task is symmetric: the mirrored robot, turning the other way, earns the same reward)."""
     stop_at_success: float | None = None
     """Stop early once the validation success rate, pooled over the last stop_window periodic
-    evaluations, reaches this (none: always train all steps). Navigation's default, 0.99, ends
-    a run once two evaluations in a row fail at most one of their 100 distinct validation
+    evaluations, reaches this (none: always train all steps). Navigation's default, 1, ends a
+    run once two evaluations in a row succeed in all of their 100 distinct validation
     episodes."""
     stop_window: int = 2
     """Periodic evaluations pooled by stop_at_success (their episodes are distinct: at most
@@ -1552,8 +1552,8 @@ def _swingup_td3() -> TD3Config:
 
 def _nav_train() -> TrainConfig:
     """The schedule of a navigation run: 150,000 steps, ended early once 2 evaluations in a row
-    (100 distinct validation episodes) fail at most one episode."""
-    return TrainConfig(stop_at_success=0.99, stop_window=2)
+    (100 distinct validation episodes) all succeed."""
+    return TrainConfig(stop_at_success=1.0, stop_window=2)
 
 
 def _swingup_train() -> TrainConfig:

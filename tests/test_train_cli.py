@@ -184,11 +184,11 @@ def test_stop_at_success_ends_a_validated_run_and_resumes_exactly(tmp_path: Path
         ]
 
 
-def test_navigation_runs_stop_by_default_once_two_validations_pass(tmp_path: Path, fast: Path) -> None:
+def test_navigation_runs_stop_by_default_once_two_validations_all_succeed(tmp_path: Path, fast: Path) -> None:
     db = store_at(tmp_path)
     common = ["--world", "empty", "--seed", "2", "--config", str(fast), "--store", db]
     common += ["--set", "sim.task.goal_radius_m=2.9", "--set", "train.eval_episodes=8"]
-    code, out = cli("train", "--steps", "8000", "--name", "default-rule", *common)  # 99% of 16: all
+    code, out = cli("train", "--steps", "8000", "--name", "default-rule", *common)
     assert code == 0 and "stopped early: validation success 100% over the last 2 evaluations" in out
     code, out = cli(
         "train", "--steps", "6000", "--name", "no-rule", *common, "--set", "train.stop_at_success=none"
