@@ -1388,19 +1388,6 @@ class TrainConfig:
             f"must be in (0, 1] or none, got {self.stop_at_success}",
         )
         require(self.stop_window >= 1, "stop_window", f"must be >= 1, got {self.stop_window}")
-        pooled = [("stop_window", self.stop_window)] if self.stop_at_success is not None else []
-        pooled += [
-            (f"curriculum[{k}].window", stage.window)
-            for k, stage in enumerate(self.curriculum)
-            if stage.until_success is not None
-        ]
-        for name, window in pooled:  # the episodes a rule pools are distinct validation episodes
-            require(
-                window * self.eval_episodes <= VALIDATION_SEEDS_PER_RUN,
-                name,
-                f"pools {window} evaluations of {self.eval_episodes:,} episodes, more than the "
-                f"run's {VALIDATION_SEEDS_PER_RUN:,} validation episodes; pool fewer or shorter evaluations",
-            )
         require(
             len(self.curriculum) <= MAX_STAGES,
             "curriculum",
@@ -1411,6 +1398,24 @@ class TrainConfig:
                 stage.until_success is not None or stage.max_steps is not None,
                 f"curriculum[{k}]",
                 "never ends: give it until_success or max_steps (only the last stage lasts to the end)",
+            )
+
+    def require_distinct_pools(self) -> None:
+        """Each rule that pools periodic evaluations (the stopping rule, a stage's promotion)
+        pools distinct validation episodes: at most the run's 1,000 (a learner's runs; a
+        planner is evaluated once and pools nothing)."""
+        pooled = [("train.stop_window", self.stop_window)] if self.stop_at_success is not None else []
+        pooled += [
+            (f"train.curriculum[{k}].window", stage.window)
+            for k, stage in enumerate(self.curriculum)
+            if stage.until_success is not None
+        ]
+        for name, window in pooled:
+            require(
+                window * self.eval_episodes <= VALIDATION_SEEDS_PER_RUN,
+                name,
+                f"pools {window} evaluations of {self.eval_episodes:,} episodes, more than the "
+                f"run's {VALIDATION_SEEDS_PER_RUN:,} validation episodes; pool fewer or shorter evaluations",
             )
 
 
@@ -1631,6 +1636,8 @@ class RunConfig:
             "train.mirror",
             "the mirror is the navigation robot's left-right symmetry; set train.mirror=false for swingup",
         )
+        if self.algo not in PLANNING_ALGORITHMS:
+            self.train.require_distinct_pools()
 
     @property
     def action(self) -> str:
