@@ -248,9 +248,11 @@ def race_seed(args: argparse.Namespace, seed: int, workdir: Path) -> tuple[Side,
     store = Store.open(args.store)
     ours = Side("navrl", steps=trained["step"], train_s=trained["wall_s"])
     run = store.get_run(name)
+    scored = set()
     for cp in sorted(store.list_checkpoints(run.id), key=lambda c: c.step):
-        if cp.kind == "best" or cp.weights is None:
-            continue
+        if cp.kind == "best" or cp.weights is None or cp.step in scored:
+            continue  # (a run's last periodic checkpoint and its final one can share a step)
+        scored.add(cp.step)
         loaded = load_checkpoint_policy(store, run.id, which=str(cp.step))
         result = evaluate_policy(loaded.policy(), loaded.config.sim, episodes=args.episodes, seed=test_seed)
         ours.curve.append(point(cp.step, cp.created_at.timestamp() - t0, result))
