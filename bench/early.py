@@ -39,7 +39,9 @@ def first_at(points: list[tuple[int, float, float]], target: float) -> tuple[int
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--algo", choices=("dqn", "td3"), required=True)
     parser.add_argument("--seeds", type=int, nargs="+", default=[11, 12, 13, 14])
     parser.add_argument("--steps", type=int, default=50_000)
@@ -80,7 +82,8 @@ def main() -> None:
             ]
     steps = sorted({p[0] for c in curves.values() for p in c})
     print(f"\n{args.algo}, seeds {args.seeds}: mean validation success ({args.episodes} episodes each)\n")
-    print("| variant | " + " | ".join(f"{s // 1000}k" for s in steps) + f" | to {args.target:.0%}: per seed |")
+    header = " | ".join(f"{s // 1000}k" for s in steps)
+    print(f"| variant | {header} | to {args.target:.0%}: per seed |")
     print("|---|" + "---:|" * len(steps) + "---|")
     for variant, _ in args.variant:
         row = []
