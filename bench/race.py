@@ -19,7 +19,9 @@ by navrl's own evaluation on the same ``--episodes`` held-out test episodes (`na
 --seed 0`'s episodes, deterministic policies), and the script prints per seed and as the
 median over seeds: env steps per second, the wall time to the first saved policy at 80%,
 90% and 95% test success, the final success, and navrl's loss between its `best`
-checkpoint and its final one. navrl's steps per second includes its periodic evaluations
+checkpoint and its final one; then per threshold each seed's times and env steps to it with
+the per-seed ratios and their median. ``--report FILE`` prints that report again from a
+race's ``--json`` file. navrl's steps per second includes its periodic evaluations
 and checkpoints; SB3's includes neither (it runs none).
 
 The SB3 side runs in a child process of this script (``--worker``); nothing of it is part
@@ -202,7 +204,14 @@ class Side:
         return self.steps / self.train_s if self.train_s else 0.0
 
     def time_to(self, rate: float) -> float | None:
-        return next((p["wall_s"] for p in self.curve if p["success"] >= rate - 1e-9), None)
+        return self.first(rate, "wall_s")
+
+    def step_to(self, rate: float) -> int | None:
+        return self.first(rate, "step")
+
+    def first(self, rate: float, key: str):
+        """``key`` of the first saved policy at ``rate`` test success or more (None: never)."""
+        return next((p[key] for p in self.curve if p["success"] >= rate - 1e-9), None)
 
     @property
     def final(self) -> float:
@@ -288,6 +297,33 @@ def fmt_time(s: float | None) -> str:
     return "never" if s is None else f"{s:.0f} s"
 
 
+def fmt_steps(steps: int | None) -> str:
+    return "never" if steps is None else f"{steps / 1000:g}k steps"
+
+
+def per_seed(what: str, pairs: list[tuple], fmt) -> None:
+    """One line per threshold: each seed's navrl and SB3 figures, their ratio, its median.
+
+    The ratio of the medians (above) and the median of the per-seed ratios (here) are both
+    fair readings of "the median of 3 seeds"; they differ when the seeds disagree. A seed where
+    either side never gets there has no ratio and counts as navrl's loss (infinite) when only
+    navrl never gets there, as its win (0) when only SB3 never does.
+    """
+    ratios = []
+    for ours, theirs in pairs:
+        if ours is None:
+            ratios.append(None if theirs is None else math.inf)
+        else:
+            ratios.append(0.0 if theirs is None else ours / theirs)
+    known = [r for r in ratios if r is not None]
+    med = statistics.median(known) if known else None
+    shown = " / ".join("n/a" if r is None else f"{r:.2f}" for r in ratios)
+    print(
+        f"{what}: navrl {' / '.join(fmt(o) for o, _ in pairs)}, SB3 {' / '.join(fmt(t) for _, t in pairs)}; "
+        f"per seed navrl / SB3 = {shown}, median {'n/a' if med is None else f'{med:.2f}'}"
+    )
+
+
 def median_or_none(values: list[float | None]) -> float | None:
     """The median, counting a threshold never reached as slower than any time."""
     if not values:
@@ -337,6 +373,10 @@ def report(args: argparse.Namespace, results: list[tuple[int, Side, Side]]) -> d
         ratios.append(ratio)
         said = "n/a" if ratio is None else f"{ratio:.2f}"
         print(f"time to {r:.0%}: navrl / SB3 = {said}")
+    print()
+    for r in THRESHOLDS:
+        per_seed(f"to {r:.0%}", [(a.time_to(r), b.time_to(r)) for _, a, b in results], fmt_time)
+        per_seed(f"to {r:.0%}", [(a.step_to(r), b.step_to(r)) for _, a, b in results], fmt_steps)
     drops = []
     for seed, ours_side, _ in results:
         assert ours_side.best is not None
@@ -356,7 +396,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--algo", choices=("dqn", "td3"), required=True)
+    parser.add_argument("--algo", choices=("dqn", "td3"), help="required unless --report")
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     parser.add_argument("--steps", type=int, default=None, help="env steps (default: navrl's train.steps)")
     parser.add_argument(
@@ -373,6 +413,12 @@ def main() -> None:
     )
     parser.add_argument("--store", default=None, help="navrl store for the runs (default: a temporary file)")
     parser.add_argument("--json", default=None, help="also write everything measured to this file")
+    parser.add_argument(
+        "--report",
+        metavar="JSON",
+        default=None,
+        help="print the report of a race already run (its --json file) and train nothing",
+    )
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--out", help=argparse.SUPPRESS)
     parser.add_argument("--seed", type=int, help=argparse.SUPPRESS)
@@ -380,6 +426,13 @@ def main() -> None:
     args = parser.parse_args()
     if args.worker:
         sb3_worker(args)
+        return
+    if args.algo is None and not args.report:
+        parser.error("--algo is required (or --report JSON)")
+    if args.report:
+        stored = json.loads(Path(args.report).read_text())
+        args.algo, args.episodes = stored["algo"], stored["episodes"]
+        report(args, [(r["seed"], Side(**r["navrl"]), Side(**r["SB3"])) for r in stored["runs"]])
         return
     with tempfile.TemporaryDirectory(prefix="navrl-race-") as tmp:
         workdir = Path(tmp)
