@@ -17,10 +17,10 @@ variant, such as its reward; the runs from scratch are then named ``scratch-TAG-
 
 then ``navrl eval RUN --episodes 200`` of both W runs and ``navrl eval boxes-S --world W``
 (what the source does in W untouched). It prints the validation success (the periodic
-evaluations, 50 episodes each) of both against steps, median over the seeds, and the steps
-each run needs to first reach the target: the median over the seeds of the best validation
-success the runs from scratch reach (``--target`` sets it). Runs already in the store (by
-name) are not run again.
+evaluations, 50 episodes each; a run the stopping rule ended counts with its last one) of
+both against steps, median over the seeds, and the steps each run needs to first reach the
+target: the median over the seeds of the best validation success the runs from scratch reach
+(``--target`` sets it). Runs already in the store (by name) are not run again.
 """
 
 from __future__ import annotations
@@ -43,6 +43,13 @@ def curve(store: str, name: str) -> dict[int, float]:
 def first_at(points: dict[int, float], target: float) -> int | None:
     """The first step whose validation success reaches ``target`` (None: never)."""
     return next((step for step, value in sorted(points.items()) if value >= target - 1e-9), None)
+
+
+def held(points: dict[int, float], step: int) -> float:
+    """The validation success at ``step``; past a run's last evaluation (the stopping rule
+    ended it), its last one: a stopped run keeps the policy it stopped with."""
+    last = max(points)
+    return points[step] if step in points else (points[last] if step > last else math.nan)
 
 
 def test_success(store: str, name: str, world: str | None = None) -> float | None:
@@ -109,7 +116,7 @@ def main() -> None:
     print("| steps | " + " | ".join(f"{step // 1000}k" for step in steps) + " |")
     print("|---|" + "---|" * len(steps))
     for name, label in (("scratch", "from scratch"), ("ft", "fine-tuned from boxes")):
-        row = [statistics.median(curves[name, s].get(step, math.nan) for s in args.seeds) for step in steps]
+        row = [statistics.median(held(curves[name, s], step) for s in args.seeds) for step in steps]
         print(f"| {label} | " + " | ".join(f"{v:.0%}" for v in row) + " |")
     print(f"\ntarget: {target:.0%} validation success (the median best of the runs from scratch)\n")
     print(
