@@ -209,7 +209,7 @@ class Side:
     def step_to(self, rate: float) -> int | None:
         return self.first(rate, "step")
 
-    def first(self, rate: float, key: str):
+    def first(self, rate: float, key: str) -> float | None:
         """``key`` of the first saved policy at ``rate`` test success or more (None: never)."""
         return next((p[key] for p in self.curve if p["success"] >= rate - 1e-9), None)
 
@@ -302,12 +302,12 @@ def fmt_steps(steps: int | None) -> str:
 
 
 def per_seed(what: str, pairs: list[tuple], fmt) -> None:
-    """One line per threshold: each seed's navrl and SB3 figures, their ratio, its median.
+    """One line: each seed's navrl and SB3 figures (``fmt``), their ratios, and the median.
 
     The ratio of the medians (above) and the median of the per-seed ratios (here) are both
     fair readings of "the median of 3 seeds"; they differ when the seeds disagree. A seed where
-    either side never gets there has no ratio and counts as navrl's loss (infinite) when only
-    navrl never gets there, as its win (0) when only SB3 never does.
+    only navrl never gets there counts as an infinite ratio, one where only SB3 never does as
+    0; where neither does, the seed has no ratio and is left out of the median.
     """
     ratios = []
     for ours, theirs in pairs:
@@ -430,9 +430,13 @@ def main() -> None:
     if args.algo is None and not args.report:
         parser.error("--algo is required (or --report JSON)")
     if args.report:
-        stored = json.loads(Path(args.report).read_text())
-        args.algo, args.episodes = stored["algo"], stored["episodes"]
-        report(args, [(r["seed"], Side(**r["navrl"]), Side(**r["SB3"])) for r in stored["runs"]])
+        try:
+            stored = json.loads(Path(args.report).read_text())
+            args.algo, args.episodes = stored["algo"], stored["episodes"]
+            results = [(r["seed"], Side(**r["navrl"]), Side(**r["SB3"])) for r in stored["runs"]]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            parser.error(f"--report {args.report}: not a race's --json file ({exc})")
+        report(args, results)
         return
     with tempfile.TemporaryDirectory(prefix="navrl-race-") as tmp:
         workdir = Path(tmp)
